@@ -3,9 +3,10 @@
 Runs the shipped model (`livelaban/models/effort.onnx`) as the scorer does each frame, then rebuilds an
 ensemble of the same sizes (features, inputs, hidden units per factor, from the model's metadata) in every
 graph layout of `livelaban.train.export.LAYOUTS` and times them side by side, with 1 and 2 intra-op threads.
-"Per frame" is what the scorer pays: for the "projected" layout, `project` of the frame's 101 new feature
-rows plus `rate_projected` of the gathered [81, N, P] projected rows; for the one-input layouts, `rate` of
-the gathered [81, N, F] feature rows. `rate(X)` of the projected layout projects all 81 x N rows itself (the
+"Per frame" is what the scorer pays: for the two-half layouts ("hidden", shipped, and "projected"),
+`prepare` of the frame's 101 new feature rows, the gather of the [81, N, K] prepared rows from a cache of 11
+frames' rows (np.take, as the scorer does) and `rate_prepared`; for the one-input layouts, the gather of
+[81, N, F] feature rows and `rate`. `rate(X)` of a two-half layout prepares all 81 x N rows itself (the
 compatibility path, not the scorer's).
 
     /work/venv/bin/python bench/bench_effort.py [--repeat 200] [--model PATH]
@@ -53,13 +54,20 @@ def _same_size_factors(model: EffortModel, seed: int = 0) -> list[FactorModel]:
     return factors
 
 
-def _per_frame(m: EffortModel, x: np.ndarray, repeat: int) -> tuple[float, float]:
-    """(ms of projecting one frame's new rows, ms of rating the frame's gathered rows) as the scorer does."""
-    if m.format == "livelaban-effort-ensemble/1":
-        return 0.0, _time(lambda: m.rate(x), repeat)
+def _per_frame(m: EffortModel, x: np.ndarray, repeat: int) -> tuple[float, float, float]:
+    """(ms of preparing one frame's new rows, of gathering, of rating the gathered rows) as the scorer does."""
     rows = np.ascontiguousarray(x.reshape(-1, x.shape[2])[:N_ROWS])
-    zg = m.project(x.reshape(-1, x.shape[2])).reshape(x.shape[0], x.shape[1], m.n_projected)
-    return _time(lambda: m.project(rows), repeat), _time(lambda: m.rate_projected(zg), repeat)
+    n_var = m.n_variants
+    cache = np.concatenate([m.prepare(rows).reshape(-1, m.n_prepared)] * 11)  # 11 frames' prepared rows
+    width = n_var if m.per_variant else 1
+    idx = np.random.default_rng(2).integers(0, 11 * N_ROWS, (N_SEGMENTS, n_var)) * width
+    if m.per_variant:
+        idx = idx + np.arange(n_var)
+    g = np.take(cache, idx, axis=0)
+    gather = _time(lambda: np.take(cache, idx, axis=0), repeat)
+    if m.format == "livelaban-effort-ensemble/1":
+        return 0.0, gather, _time(lambda: m.rate(g), repeat)
+    return _time(lambda: m.prepare(rows), repeat), gather, _time(lambda: m.rate_prepared(g), repeat)
 
 
 def main() -> None:
@@ -75,16 +83,16 @@ def main() -> None:
     x = np.random.default_rng(1).normal(size=(N_SEGMENTS, n_var, n_feat)).astype(np.float32)
     for threads in (1, 2):
         m = EffortModel.load(args.model, threads=threads)
-        proj, rate = _per_frame(m, x, args.repeat)
-        print(f"shipped model, {threads} thread(s), per frame: {proj + rate:.2f} ms (project {N_ROWS} rows {proj:.2f} ms "
-              f"+ rate {N_SEGMENTS} segments x 4 factors x {n_var} variants {rate:.2f} ms); "
-              f"rate(X) {_time(lambda: m.rate(x), max(5, args.repeat // 4)):.2f} ms")
+        prep, gather, rate = _per_frame(m, x, args.repeat)
+        print(f"shipped model, {threads} thread(s), per frame: {prep + gather + rate:.2f} ms (prepare {N_ROWS} rows "
+              f"{prep:.2f} ms + gather {gather:.2f} ms + rate {N_SEGMENTS} segments x 4 factors x {n_var} variants "
+              f"{rate:.2f} ms); rate(X) {_time(lambda: m.rate(x), max(5, args.repeat // 4)):.2f} ms")
 
     factors = _same_size_factors(model)
     ref = numpy_forward(factors, x)
     t_np = _time(lambda: numpy_forward(factors, x), max(5, args.repeat // 20))
     print(f"\nsame sizes, random weights; numpy float64 reference {t_np:.2f} ms")
-    print(f"per frame (project + rate as the scorer does; rate(X) for the one-input layouts)")
+    print("per frame (prepare + gather + rate as the scorer does; gather + rate(X) for the one-input layouts)")
     print(f"{'layout':<10} {'1 thread':>9} {'2 threads':>10} {'size':>9}  max |err|/net")
     for layout in LAYOUTS:
         data = build_ensemble(factors, feature_names=list(model.feature_names), feature_index=model.feature_index,

@@ -1,10 +1,13 @@
 """The Effort model at run time: one onnxruntime session rating all factors x all boundary variants at once.
 
-The graph (format ``livelaban-effort-ensemble/2``, layout "projected") has two independent parts: `project`
-maps feature rows [M, F] to every factor's standardised PCA components [M, P] (done once per row, as the
-row enters the scorer's cache), and `rate_projected` runs the variant nets on gathered projected rows
-[B, N, P]. `rate(X [B, N, F])` does both. Format-1 files (one input X [B, N, F]) still load: their
-`project` is the identity (P = F) and `rate_projected` is `rate`.
+The graph of the shipped model (format ``livelaban-effort-ensemble/3``, layout "hidden") has two independent
+halves. `prepare` maps feature rows [M, F] to every variant net's first-layer pre-activations [M, N, H]
+(standardisation, PCA and the first layer of all N variant nets of all factors; done once per row, as the
+row enters the scorer's cache), and `rate_prepared` finishes the nets on gathered pre-activations [B, N, H]:
+for segment b, variant k's slice of the row of variant k. `rate(X [B, N, F])` does both. Older files still
+load: format 2 ("projected": `prepare` gives the projected rows [M, P], shared by all variants, and
+`rate_prepared` takes them gathered as [B, N, P]) and format 1 (one input X [B, N, F]: `prepare` is the
+identity). `per_variant` tells which kind of prepared row a model gives.
 
 Examples:
     >>> import numpy as np
@@ -13,10 +16,10 @@ Examples:
     >>> x = np.zeros((81, model.n_variants, len(model.feature_index)), np.float32)
     >>> model.rate(x).shape
     (81, 4, 3)
-    >>> z = model.project(x[0])  # the 121 rows of one segment's variants, projected
-    >>> z.shape == (model.n_variants, model.n_projected)
-    True
-    >>> bool(np.allclose(model.rate_projected(np.stack([z] * 81)), model.rate(x), atol=1e-4))
+    >>> g = model.prepare(x[0])  # the 121 feature rows of one segment's variants, prepared
+    >>> if model.per_variant:     # format 3: variant k reads slice k of its row
+    ...     g = g[np.arange(model.n_variants), np.arange(model.n_variants)]
+    >>> bool(np.allclose(model.rate_prepared(np.stack([g] * 81)), model.rate(x), atol=1e-4))
     True
 """
 
@@ -34,7 +37,9 @@ from livelaban.events import FACTORS
 CLASSES = ("indulging", "neutral", "condensing")
 FORMAT_V1 = "livelaban-effort-ensemble/1"  # one input X [B, N, F] -> S
 FORMAT_V2 = "livelaban-effort-ensemble/2"  # X [M, F] -> Z [M, P] and ZG [B, N, P] -> S
-FORMATS = (FORMAT_V1, FORMAT_V2)
+FORMAT_V3 = "livelaban-effort-ensemble/3"  # X [M, F] -> A [M, N, H] and AG [B, N, H] -> S
+FORMATS = (FORMAT_V1, FORMAT_V2, FORMAT_V3)
+_HALVES = {FORMAT_V2: ("Z", "ZG"), FORMAT_V3: ("A", "AG")}  # (first half's output, second half's input)
 _REQUIRED_META = ("format", "feature_names", "feature_index", "shifts", "rate_hz", "seed", "version", "factors", "classes")
 
 
@@ -57,15 +62,18 @@ def _session(data: bytes, threads: int):
 class EffortModel:
     """The 4-factor x N-variant Effort ensemble; `rate(X [B, N, F]) -> [B, 4, 3]` summed over the variants.
 
-    `project(rows [M, F]) -> [M, P]` and `rate_projected(ZG [B, N, P]) -> [B, 4, 3]` split `rate` in two, so
-    that a caller projects each feature row once and gathers projected rows.
+    `prepare(rows [M, F])` and `rate_prepared(G [B, N, K]) -> [B, 4, 3]` split `rate` in two, so that a
+    caller prepares each feature row once and gathers prepared rows: with `per_variant` (format 3) a
+    prepared row is [N, K] and variant k of a segment reads slice k of its row; otherwise it is [K], shared.
 
     Attributes:
         feature_names: the F input features' names, in column order.
         feature_index: [F] int indices of those features in `livelaban.features.feature_names()`.
         shifts: [N, 2] int boundary shifts (ds, de); variant k rates [s + ds_k, e + de_k].
         n_variants: N.
-        n_projected: P, the width of a projected row (F for a format-1 model).
+        per_variant: whether a prepared row holds one slice per variant (format 3).
+        n_prepared: K, the width of a prepared row's (slice): sum H (format 3), sum P (2) or F (1).
+        n_hidden: sum H, the hidden units of the four factors' nets (format 3; None before).
         format: the metadata's format, one of `FORMATS`.
         rate_hz: the model rate the features must be computed at.
         meta: every metadata entry, decoded from JSON.
@@ -151,28 +159,35 @@ class EffortModel:
                 raise ModelError(f"{self.source}: inputs {got_in}, expected one float X [B, {n_var}, {n_feat}] ({self.format})")
             if len(outs) != 1 or outs[0].name != "S" or len(outs[0].shape) != 3 or outs[0].shape[1:] != [g, 3]:
                 raise ModelError(f"{self.source}: outputs {got_out}, expected S [B, {g}, 3] ({self.format})")
-            self.n_projected = n_feat
+            self.per_variant, self.n_prepared, self.n_hidden = False, n_feat, None
             return
+        first, second = _HALVES[self.format]
+        self.per_variant = self.format == FORMAT_V3
         by_in, by_out = {i.name: i for i in ins}, {o.name: o for o in outs}
-        ok = len(ins) == 2 and len(outs) == 2 and {"X", "ZG"} == set(by_in) and {"Z", "S"} == set(by_out)
+        ok = len(ins) == 2 and len(outs) == 2 and {"X", second} == set(by_in) and {first, "S"} == set(by_out)
         if ok:
-            x, zg, z, sc = by_in["X"], by_in["ZG"], by_out["Z"], by_out["S"]
-            p = z.shape[1] if len(z.shape) == 2 else None
+            x, g_in, a, sc = by_in["X"], by_in[second], by_out[first], by_out["S"]
+            want_rank = 3 if self.per_variant else 2
+            k = a.shape[-1] if len(a.shape) == want_rank else None
             ok = (
-                isinstance(p, int) and p >= 1
-                and all(t.type == "tensor(float)" for t in (x, zg, z, sc))
+                isinstance(k, int) and k >= 1
+                and (not self.per_variant or a.shape[1] == n_var)
+                and all(t.type == "tensor(float)" for t in (x, g_in, a, sc))
                 and len(x.shape) == 2 and x.shape[1] == n_feat
-                and len(zg.shape) == 3 and zg.shape[1:] == [n_var, p]
+                and len(g_in.shape) == 3 and g_in.shape[1:] == [n_var, k]
                 and len(sc.shape) == 3 and sc.shape[1:] == [g, 3]
             )
         if not ok:
+            row = f"[M, {n_var}, K]" if self.per_variant else "[M, K]"
             raise ModelError(
-                f"{self.source}: inputs {got_in}, outputs {got_out}; expected X [M, {n_feat}] -> Z [M, P] and "
-                f"ZG [B, {n_var}, P] -> S [B, {g}, 3] ({self.format})"
+                f"{self.source}: inputs {got_in}, outputs {got_out}; expected X [M, {n_feat}] -> {first} {row} and "
+                f"{second} [B, {n_var}, K] -> S [B, {g}, 3] ({self.format})"
             )
-        self.n_projected = int(p)
+        self.n_prepared = int(k)
+        self.n_hidden = self.n_prepared if self.per_variant else None
+        self._first, self._second = first, second
         self._no_x = np.zeros((0, n_feat), np.float32)  # the unused input of each half: zero rows, no work
-        self._no_zg = np.zeros((0, n_var, self.n_projected), np.float32)
+        self._no_g = np.zeros((0, n_var, self.n_prepared), np.float32)
 
     def _check_features(self) -> None:
         from livelaban.features import feature_names
@@ -189,7 +204,11 @@ class EffortModel:
                 )
 
     def rate(self, x: np.ndarray) -> np.ndarray:
-        """Summed ratings [B, 4, 3] float32 of the B segments whose variants' features are `x` [B, N, F]."""
+        """Summed ratings [B, 4, 3] float32 of the B segments whose variants' features are `x` [B, N, F].
+
+        The compatibility path for callers that hold gathered feature rows; the scorer uses `prepare` and
+        `rate_prepared`, which for a format-3 model is N times less work.
+        """
         if x.dtype != np.float32 or x.ndim != 3 or x.shape[1:] != (self.n_variants, len(self.feature_names)):
             raise ModelError(
                 f"rate() wants float32 [B, {self.n_variants}, {len(self.feature_names)}], "
@@ -197,29 +216,40 @@ class EffortModel:
             )
         if self.format == FORMAT_V1:
             return self._sess.run(["S"], {"X": np.ascontiguousarray(x)})[0]
-        z = self.project(x.reshape(-1, x.shape[2]))
-        return self.rate_projected(z.reshape(x.shape[0], self.n_variants, self.n_projected))
+        b, n = x.shape[:2]
+        if not self.per_variant:
+            return self.rate_prepared(self.prepare(x.reshape(b * n, x.shape[2])).reshape(b, n, self.n_prepared))
+        # Row (b, k) is read by variant k only: N times the first layer the scorer pays (it prepares each
+        # row once for the many segments that read it); a few segments at a time bound the memory.
+        k = np.arange(n)
+        parts = []
+        for lo in range(0, b, 8):
+            chunk = x[lo : lo + 8]
+            prepared = self.prepare(chunk.reshape(-1, x.shape[2])).reshape(len(chunk), n, n, self.n_prepared)
+            parts.append(prepared[:, k, k])
+        g = np.concatenate(parts) if parts else np.zeros((0, n, self.n_prepared), np.float32)
+        return self.rate_prepared(g)
 
-    def project(self, rows: np.ndarray) -> np.ndarray:
-        """Projected rows [M, P] float32 (every factor's standardised PCA components) of feature rows [M, F]."""
+    def prepare(self, rows: np.ndarray) -> np.ndarray:
+        """Prepared rows of feature rows [M, F]: [M, N, K] when `per_variant`, else [M, K]; float32."""
         if rows.dtype != np.float32 or rows.ndim != 2 or rows.shape[1] != len(self.feature_names):
-            raise ModelError(f"project() wants float32 [M, {len(self.feature_names)}], got {rows.dtype} {rows.shape}")
+            raise ModelError(f"prepare() wants float32 [M, {len(self.feature_names)}], got {rows.dtype} {rows.shape}")
         if self.format == FORMAT_V1:
             return rows
-        return self._sess.run(["Z"], {"X": np.ascontiguousarray(rows), "ZG": self._no_zg})[0]
+        return self._sess.run([self._first], {"X": np.ascontiguousarray(rows), self._second: self._no_g})[0]
 
-    def rate_projected(self, zg: np.ndarray) -> np.ndarray:
-        """Summed ratings [B, 4, 3] float32 from the projected rows `zg` [B, N, P] of the B segments' variants."""
-        if zg.dtype != np.float32 or zg.ndim != 3 or zg.shape[1:] != (self.n_variants, self.n_projected):
+    def rate_prepared(self, g: np.ndarray) -> np.ndarray:
+        """Summed ratings [B, 4, 3] float32 from the gathered prepared rows `g` [B, N, K] of B segments."""
+        if g.dtype != np.float32 or g.ndim != 3 or g.shape[1:] != (self.n_variants, self.n_prepared):
             raise ModelError(
-                f"rate_projected() wants float32 [B, {self.n_variants}, {self.n_projected}], got {zg.dtype} {zg.shape}"
+                f"rate_prepared() wants float32 [B, {self.n_variants}, {self.n_prepared}], got {g.dtype} {g.shape}"
             )
         if self.format == FORMAT_V1:
-            return self._sess.run(["S"], {"X": np.ascontiguousarray(zg)})[0]
-        return self._sess.run(["S"], {"ZG": np.ascontiguousarray(zg), "X": self._no_x})[0]
+            return self._sess.run(["S"], {"X": np.ascontiguousarray(g)})[0]
+        return self._sess.run(["S"], {self._second: np.ascontiguousarray(g), "X": self._no_x})[0]
 
     def __repr__(self) -> str:
         return (
             f"EffortModel({self.source}, {len(self.feature_names)} features, {self.n_variants} variants, "
-            f"{self.n_projected} projected, {self.rate_hz:g} Hz, seed {self.meta.get('seed')!r})"
+            f"{self.meta.get('layout', 'format 1')} layout, {self.rate_hz:g} Hz, seed {self.meta.get('seed')!r})"
         )

@@ -9,9 +9,10 @@ completed; `FeatureStream.lag` frames behind the newest input)::
     variant k:      [s + ds_k, e0 + de_k]  read from the feature rows of end e0 + de_k, length L + de_k - ds_k
 
 Nothing already rated is rated again: each segment is rated exactly once, when its last variant is in.
-With a model that has `project` and `rate_projected` (`livelaban.effort.EffortModel`), each new feature row
-is projected once as it enters the cache (every factor's standardisation and PCA) and the variant nets run on
-gathered projected rows; any other model gets the gathered feature rows through `rate`.
+With a model that has `prepare` and `rate_prepared` (`livelaban.effort.EffortModel`), each new feature row
+is prepared once as it enters the cache (for the shipped model: every variant net's first layer on it) and
+the rest of the nets runs on gathered prepared rows; any other model gets the gathered feature rows
+through `rate`.
 A segment with any invalid variant (NaN features: occlusion, a flagged gap, the stream's first frames) is not
 rated and is counted in `n_skipped`.
 """
@@ -58,8 +59,9 @@ class IncrementalScorer:
 
     Args:
         model: an object with `rate(X [B, N, F] float32) -> [B, 4, 3]` (summed over the N variants) and
-            `shifts` `[N, 2]` (ds, de); optionally `project(rows [M, F]) -> [M, P]` with
-            `rate_projected(ZG [B, N, P]) -> [B, 4, 3]`, used instead of `rate` when both are there.
+            `shifts` `[N, 2]` (ds, de); optionally `prepare(rows [M, F])` -> `[M, K]`, or `[M, N, K]` when
+            `model.per_variant` (variant k reads slice k), with `rate_prepared(G [B, N, K]) -> [B, 4, 3]`,
+            used instead of `rate` when both are there.
         min_len, max_len: candidate segment lengths e - s in frames (paper: 20..100 at 30 Hz).
         vote: "hard" or "soft" (see `classify`).
         confidence: the threshold of hard votes.
@@ -94,7 +96,8 @@ class IncrementalScorer:
         if not 0.0 <= confidence <= 1.0:
             raise ValueError(f"confidence must be in [0, 1], got {confidence!r}")
         self.model, self.shifts, self.max_shift = model, shifts, m
-        self.projects = _projects(model)
+        self.prepares = _prepares(model)
+        self.per_variant = self.prepares and bool(getattr(model, "per_variant", False))
         self.min_len, self.max_len, self.vote, self.confidence = min_len, max_len, vote, confidence
         self.feature_min_len = min_len - 2 * m  # the rows the feature stream must provide
         self.feature_max_len = max_len + 2 * m
@@ -110,11 +113,13 @@ class IncrementalScorer:
         for r in range(self.n_ends):
             slot = (r + de) % self.n_ends
             self._gather[r] = slot[None, :] * self.n_lengths + row
+        if self.per_variant:  # rows of the cache hold N slices: variant k of a segment reads slice k
+            self._gather = self._gather * len(shifts) + np.arange(len(shifts))
         self._offsets = -lengths  # s - e0 for the segments in order
         self.reset()
 
     def reset(self) -> None:
-        self._cache: np.ndarray | None = None  # [n_ends * n_lengths, F], allocated on the first frame
+        self._cache: np.ndarray | None = None  # [n_ends * n_lengths (* N), K], allocated on the first frame
         self._valid = np.zeros(self.n_ends * self.n_lengths, dtype=bool)
         self._next_end: int | None = None
         self._held = 0
@@ -128,13 +133,14 @@ class IncrementalScorer:
         if self._next_end is not None and end != self._next_end:
             raise ValueError(f"feature ends must be consecutive: expected {self._next_end}, got {end}")
         rows = np.asarray(rows, dtype=np.float32)
-        stored = self.model.project(rows) if self.projects else rows
+        stored = self.model.prepare(rows) if self.prepares else rows
+        stored = stored.reshape(-1, stored.shape[-1])  # per variant: row r's slice k at r * N + k
+        per_row = len(stored) // self.n_lengths
         if self._cache is None:
-            self._cache = np.full((self.n_ends * self.n_lengths, stored.shape[1]), np.nan, dtype=np.float32)
+            self._cache = np.full((self.n_ends * len(stored), stored.shape[1]), np.nan, dtype=np.float32)
         slot = end % self.n_ends
-        block = slice(slot * self.n_lengths, (slot + 1) * self.n_lengths)
-        self._cache[block] = stored
-        self._valid[block] = np.isfinite(rows).all(axis=1)
+        self._cache[slot * len(stored) : (slot + 1) * len(stored)] = stored
+        self._valid[slot * self.n_lengths : (slot + 1) * self.n_lengths] = np.isfinite(rows).all(axis=1)
         self._next_end = end + 1
         self._held = min(self._held + 1, self.n_ends)
         e0 = end - self.max_shift
@@ -142,13 +148,13 @@ class IncrementalScorer:
         if self._held < self.n_ends:
             return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), [], 0)
         idx = self._gather[e0 % self.n_ends]
-        ok = self._valid[idx].all(axis=1) & (e0 + self._offsets - self.max_shift >= 0)
+        ok = self._valid[idx // per_row].all(axis=1) & (e0 + self._offsets - self.max_shift >= 0)
         n_skip = int(self.n_segments - ok.sum())
         self.n_skipped += n_skip
         if not ok.any():
             return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), [], n_skip)
-        X = self._cache[idx[ok]]  # [B, N, P] projected rows (or [B, N, F] feature rows)
-        rated = self.model.rate_projected(X) if self.projects else self.model.rate(X)
+        X = np.take(self._cache, idx[ok], axis=0)  # [B, N, K] prepared rows (or [B, N, F] feature rows)
+        rated = self.model.rate_prepared(X) if self.prepares else self.model.rate(X)
         ratings = np.asarray(rated, dtype=np.float32) / np.float32(len(self.shifts))
         starts = (e0 + self._offsets[ok]).astype(np.int64)
         weights = classify(ratings, vote=self.vote, confidence=self.confidence)
@@ -158,8 +164,8 @@ class IncrementalScorer:
         return ScoredFrame(e0, starts, ratings, votes, n_skip)
 
 
-def _projects(model) -> bool:
-    return callable(getattr(model, "project", None)) and callable(getattr(model, "rate_projected", None))
+def _prepares(model) -> bool:
+    return callable(getattr(model, "prepare", None)) and callable(getattr(model, "rate_prepared", None))
 
 
 def score_offline(rows_by_end: np.ndarray, model, *, min_len: int = 20, max_len: int = 100,
@@ -169,19 +175,24 @@ def score_offline(rows_by_end: np.ndarray, model, *, min_len: int = 20, max_len:
     `rows_by_end[j]` holds the features of the segments ending at frame `first_end + j`, one row per length
     L = min_len - 2m .. max_len + 2m, as the feature stream gives them. Returns `(votes, ratings)`: every
     (frame, weight) vote, and a dict (s, e) → mean ratings `[4, 3]` of every rated segment. A model with
-    `project` and `rate_projected` rates projected rows (each end's rows projected as one block).
+    `prepare` and `rate_prepared` rates prepared rows (each end's rows prepared as one block).
     """
     shifts = np.asarray(model.shifts, dtype=np.int64)
     m = int(np.abs(shifts).max())
     lo = min_len - 2 * m
     n_end = rows_by_end.shape[0]
-    projects = _projects(model)
+    prepares = _prepares(model)
+    per_variant = prepares and bool(getattr(model, "per_variant", False))
     valid = np.isfinite(rows_by_end).all(axis=2)  # [n_end, n_len]
-    if projects:
-        rows_by_end = np.stack([model.project(np.asarray(r, np.float32)) for r in rows_by_end])
+    prepared: dict[int, np.ndarray] = {}  # end j -> its rows prepared ([n_len, K] or [n_len, N, K]), j ± m held
     votes: list[tuple[int, float]] = []
     ratings: dict[tuple[int, int], np.ndarray] = {}
     for j in range(m, n_end - m):
+        for jj in range(j - m, j + m + 1):
+            if jj not in prepared:
+                r = np.asarray(rows_by_end[jj], np.float32)
+                prepared[jj] = model.prepare(r) if prepares else r
+        prepared.pop(j - m - 1, None)
         e = first_end + j
         segs, feats = [], []
         for L in range(max_len, min_len - 1, -1):
@@ -189,14 +200,17 @@ def score_offline(rows_by_end: np.ndarray, model, *, min_len: int = 20, max_len:
             if s - m < 0:
                 continue
             at = [(j + de, (e + de) - (s + ds) - lo) for ds, de in shifts]
-            X = np.stack([rows_by_end[a][b] for a, b in at])
+            if per_variant:
+                X = np.stack([prepared[a][b][k] for k, (a, b) in enumerate(at)])
+            else:
+                X = np.stack([prepared[a][b] for a, b in at])
             if all(valid[a, b] for a, b in at):
                 segs.append(s)
                 feats.append(X)
         if not segs:
             continue
         X = np.stack(feats).astype(np.float32)
-        r = np.asarray(model.rate_projected(X) if projects else model.rate(X), np.float32) / np.float32(len(shifts))
+        r = np.asarray(model.rate_prepared(X) if prepares else model.rate(X), np.float32) / np.float32(len(shifts))
         w = classify(r, vote=vote, confidence=confidence)
         for s, ws, rs in zip(segs, w, r):
             ratings[(s, e)] = rs

@@ -137,32 +137,53 @@ def test_an_ensemble_built_for_other_features_is_refused():
         EffortModel.from_bytes(data)
 
 
-def test_project_then_rate_projected_equals_rate_and_the_numpy_reference():
+def test_prepare_then_rate_prepared_equals_rate_and_the_numpy_reference():
     model = EffortModel.from_bytes(tiny_ensemble(12, n_variants=9, seed=5))
     factors = tiny_factors(12, n_variants=9, seed=5)
-    assert model.format == "livelaban-effort-ensemble/2" and model.meta["layout"] == "projected"
-    assert model.n_projected == sum(f.components.shape[1] for f in factors)
+    assert model.format == "livelaban-effort-ensemble/3" and model.meta["layout"] == "hidden"
+    assert model.per_variant and model.n_prepared == model.n_hidden == sum(f.nets.n_hidden for f in factors)
     x = np.random.default_rng(3).normal(size=(17, 9, 12)).astype(np.float32)
-    z = model.project(x.reshape(-1, 12))
-    assert z.shape == (17 * 9, model.n_projected) and z.dtype == np.float32
-    got = model.rate_projected(z.reshape(17, 9, -1))
+    a = model.prepare(x.reshape(-1, 12))
+    assert a.shape == (17 * 9, 9, model.n_hidden) and a.dtype == np.float32
+    # row (b, k) for variant net j: the first layer of net j, so slice j of row (b, j) is what variant j needs
+    want = np.concatenate([
+        np.einsum("mp,jph->mjh", (((x[..., f.columns] - f.mean) / f.scale) @ f.components).reshape(-1, f.components.shape[1]),
+                  f.nets.w1) + f.nets.b1[None] for f in factors], axis=-1)
+    np.testing.assert_allclose(a, want, atol=1e-4)
+    got = model.rate_prepared(a.reshape(17, 9, 9, -1)[:, np.arange(9), np.arange(9)])
     np.testing.assert_array_equal(got, model.rate(x))
     assert np.abs(got - numpy_forward(factors, x)).max() < 9 * 1e-5
-    assert model.project(np.zeros((0, 12), np.float32)).shape == (0, model.n_projected)
-    with pytest.raises(ModelError, match=r"project\(\) wants float32 \[M, 12\], got float64"):
-        model.project(np.zeros((3, 12)))
-    with pytest.raises(ModelError, match=rf"rate_projected\(\) wants float32 \[B, 9, {model.n_projected}\]"):
-        model.rate_projected(np.zeros((2, 9, 12), np.float32))
+    assert model.prepare(np.zeros((0, 12), np.float32)).shape == (0, 9, model.n_hidden)
+    with pytest.raises(ModelError, match=r"prepare\(\) wants float32 \[M, 12\], got float64"):
+        model.prepare(np.zeros((3, 12)))
+    with pytest.raises(ModelError, match=rf"rate_prepared\(\) wants float32 \[B, 9, {model.n_hidden}\]"):
+        model.rate_prepared(np.zeros((2, 9, model.n_hidden + 1), np.float32))
+
+
+def test_format_2_files_still_load_with_shared_projected_rows():
+    names = [feature_names()[i] for i in range(12)]
+    factors = tiny_factors(12, n_variants=9, seed=5)
+    old = EffortModel.from_bytes(build_ensemble(factors, feature_names=names, feature_index=np.arange(12),
+                                                shifts=shift_grid(1), seed=5, layout="projected"))
+    assert old.format == "livelaban-effort-ensemble/2" and not old.per_variant
+    assert old.n_prepared == sum(f.components.shape[1] for f in factors) and old.n_hidden is None
+    x = np.random.default_rng(3).normal(size=(17, 9, 12)).astype(np.float32)
+    z = old.prepare(x.reshape(-1, 12))
+    assert z.shape == (17 * 9, old.n_prepared)
+    np.testing.assert_array_equal(old.rate_prepared(z.reshape(17, 9, -1)), old.rate(x))
+    new = EffortModel.from_bytes(build_ensemble(factors, feature_names=names, feature_index=np.arange(12),
+                                                shifts=shift_grid(1), seed=5))
+    np.testing.assert_allclose(new.rate(x), old.rate(x), atol=9 * 1e-5)
 
 
 def test_format_1_files_still_load_with_an_identity_projection():
     data = build_ensemble(tiny_factors(12, n_variants=9, seed=5), feature_names=[feature_names()[i] for i in range(12)],
                           feature_index=np.arange(12), shifts=shift_grid(1), seed=5, layout="union")
     old = EffortModel.from_bytes(data)
-    assert old.format == "livelaban-effort-ensemble/1" and old.n_projected == 12
+    assert old.format == "livelaban-effort-ensemble/1" and old.n_prepared == 12 and not old.per_variant
     x = np.random.default_rng(4).normal(size=(5, 9, 12)).astype(np.float32)
-    np.testing.assert_array_equal(old.project(x[0]), x[0])
-    np.testing.assert_array_equal(old.rate_projected(x), old.rate(x))
+    np.testing.assert_array_equal(old.prepare(x[0]), x[0])
+    np.testing.assert_array_equal(old.rate_prepared(x), old.rate(x))
     new = EffortModel.from_bytes(build_ensemble(
         tiny_factors(12, n_variants=9, seed=5), feature_names=[feature_names()[i] for i in range(12)],
         feature_index=np.arange(12), shifts=shift_grid(1), seed=5))
@@ -172,5 +193,5 @@ def test_format_1_files_still_load_with_an_identity_projection():
 def test_unknown_format_or_a_format_2_file_of_the_wrong_shape_is_refused():
     with pytest.raises(ModelError, match=r"format 'livelaban-effort-ensemble/9' is not one of"):
         EffortModel.from_bytes(_plain_graph(n_feat=12, meta=_meta(format="livelaban-effort-ensemble/9")))
-    with pytest.raises(ModelError, match=r"expected X \[M, 12\] -> Z \[M, P\]"):
+    with pytest.raises(ModelError, match=r"expected X \[M, 12\] -> Z \[M, K\]"):
         EffortModel.from_bytes(_plain_graph(n_feat=12, meta=_meta(format="livelaban-effort-ensemble/2")))

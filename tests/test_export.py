@@ -25,14 +25,18 @@ def _session(data: bytes):
 
 
 def _run(data: bytes, x: np.ndarray) -> np.ndarray:
-    """S of a graph of any layout for X [B, N, F]; the projected layout's two halves chained."""
+    """S of a graph of any layout for X [B, N, F]; the two-half layouts' halves chained."""
     sess = _session(data)
     if len(sess.get_inputs()) == 1:
         return sess.run(["S"], {"X": x})[0]
     b, n, f = x.shape
-    p = sess.get_outputs()[0].shape[1]
-    z = sess.run(["Z"], {"X": x.reshape(-1, f), "ZG": np.zeros((0, n, p), np.float32)})[0]
-    return sess.run(["S"], {"ZG": z.reshape(b, n, p), "X": np.zeros((0, f), np.float32)})[0]
+    first = sess.get_outputs()[0]
+    k = first.shape[-1]
+    second = "ZG" if first.name == "Z" else "AG"
+    a = sess.run([first.name], {"X": x.reshape(-1, f), second: np.zeros((0, n, k), np.float32)})[0]
+    if first.name == "A":  # [B * N, N, K]: variant j of segment b reads slice j of its own row
+        a = a.reshape(b, n, n, k)[:, np.arange(n), np.arange(n)]
+    return sess.run(["S"], {second: a.reshape(b, n, k), "X": np.zeros((0, f), np.float32)})[0]
 
 
 def _build(factors, n_feat, shifts, layout):
@@ -65,7 +69,7 @@ def test_onnx_graph_equals_numpy_forward(layout):
     assert np.all((want > 0) & (want < 25))
 
 
-@pytest.mark.parametrize("layout", ["union", "projected"])
+@pytest.mark.parametrize("layout", ["union", "projected", "hidden"])
 def test_realistic_sizes_equal_numpy_to_1e5_per_net(layout):
     rng = np.random.default_rng(5)
     n_feat = 120
@@ -134,6 +138,13 @@ def test_metadata_travels_with_the_graph():
     sess = _session(proj.SerializeToString())
     assert [(i.name, i.shape) for i in sess.get_inputs()] == [("X", ["M", 5]), ("ZG", ["B", 9, p])]
     assert [(o.name, o.shape) for o in sess.get_outputs()] == [("Z", ["M", p]), ("S", ["B", 4, 3])]
+    hid = onnx.load_from_string(_build(factors, 5, shift_grid(1), "hidden"))
+    hmeta = {p.key: json.loads(p.value) for p in hid.metadata_props}
+    assert hmeta["format"] == "livelaban-effort-ensemble/3" and hmeta["layout"] == "hidden"
+    h = sum(f.nets.n_hidden for f in factors)
+    sess = _session(hid.SerializeToString())
+    assert [(i.name, i.shape) for i in sess.get_inputs()] == [("X", ["M", 5]), ("AG", ["B", 9, h])]
+    assert [(o.name, o.shape) for o in sess.get_outputs()] == [("A", ["M", 9, h]), ("S", ["B", 4, 3])]
 
 
 def test_bad_ensembles_are_refused():

@@ -9,7 +9,10 @@ from livelaban.train.export import build_ensemble, shift_grid, tiny_factors
 
 
 class _Graph:
-    """A tiny random ONNX ensemble run by onnxruntime, over anonymous feature columns."""
+    """A tiny random ONNX ensemble (the default layout, "hidden") run by onnxruntime directly, over anonymous
+    feature columns; counts the rows it prepares and the segments it rates."""
+
+    per_variant = True
 
     def __init__(self, n_features: int, n_variants: int, seed: int = 3) -> None:
         r = int(round((np.sqrt(n_variants) - 1) / 2))
@@ -23,23 +26,23 @@ class _Graph:
         self.sess = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
         self.shifts = shift_grid(r)
         self.calls = 0
+        self.n_features, self.n_hidden = n_features, self.sess.get_outputs()[0].shape[2]
+        self.n_prepared_rows = 0
 
-        self.n_features, self.n_projected = n_features, self.sess.get_outputs()[0].shape[1]
-        self.n_projections = 0
+    def prepare(self, rows):
+        self.n_prepared_rows += len(rows)
+        empty = np.zeros((0, len(self.shifts), self.n_hidden), np.float32)
+        return self.sess.run(["A"], {"X": np.ascontiguousarray(rows, np.float32), "AG": empty})[0]
 
-    def project(self, rows):
-        self.n_projections += len(rows)
-        empty = np.zeros((0, len(self.shifts), self.n_projected), np.float32)
-        return self.sess.run(["Z"], {"X": np.ascontiguousarray(rows, np.float32), "ZG": empty})[0]
-
-    def rate_projected(self, zg):
-        self.calls += len(zg)
+    def rate_prepared(self, ag):
+        self.calls += len(ag)
         empty = np.zeros((0, self.n_features), np.float32)
-        return self.sess.run(["S"], {"ZG": np.ascontiguousarray(zg, np.float32), "X": empty})[0]
+        return self.sess.run(["S"], {"AG": np.ascontiguousarray(ag, np.float32), "X": empty})[0]
 
     def rate(self, x):
         b, n, f = x.shape
-        return self.rate_projected(self.project(x.reshape(-1, f)).reshape(b, n, -1))
+        a = self.prepare(x.reshape(-1, f)).reshape(b, n, n, -1)
+        return self.rate_prepared(a[:, np.arange(n), np.arange(n)])
 
 
 def _stream(n_ends: int, scorer, n_features: int, *, seed: int, nan_ends=()) -> np.ndarray:
@@ -95,7 +98,7 @@ def test_every_valid_segment_rated_once_and_nan_segments_skipped():
     assert rated == expected - spoiled
     assert sc.n_skipped >= len(spoiled)
     assert model.calls == len(rated)
-    assert sc.projects and model.n_projections == 400 * sc.n_lengths  # each feature row projected once
+    assert sc.prepares and sc.per_variant and model.n_prepared_rows == 400 * sc.n_lengths  # each row once
 
 
 def test_reset_then_replay_is_identical():

@@ -18,6 +18,17 @@ differ only in how the factors are laid out in the graph (`LAYOUTS`, measured in
   then run the variant nets on the P_g < D_g components.
 - ``union``: one MatMul of X [N, B, F] with W1 [N, F, sum H_g] (zeros where a factor ignores a feature),
   block-diagonal second layer [N, sum H_g, 12].
+
+Two layouts split the graph in two halves with their own inputs, so that a streaming caller runs the first
+half once per feature row (each row is read by many segments' variants) and the second on gathered results:
+
+- ``projected`` (format 2): `X` [M, F] -> `Z` [M, sum P] (every factor's standardisation and PCA, one affine
+  map), and `ZG` [B, N, sum P] gathered projected rows -> `S` (the variant nets, block-diagonal).
+- ``hidden`` (format 3, the default): `X` [M, F] -> `A` [M, N, sum H], every variant net's first-layer
+  pre-activation for every row (the projection, then per factor one [P_g, N * H_g] MatMul: a plain 2-D GEMM,
+  no zeros), and `AG` [B, N, sum H] (row of variant k of segment b, variant k's slice) -> `S` (sigmoid, the
+  block-diagonal second layer, sigmoid, sum over N). Per frame the scorer's gather shrinks from B x N x sum P
+  to B x N x sum H floats and the first layer runs as GEMMs instead of N small batched products.
 """
 
 from __future__ import annotations
@@ -31,10 +42,13 @@ from livelaban.events import FACTORS
 from livelaban.train.mlp import MLP, init_mlp
 
 CLASSES = ("indulging", "neutral", "condensing")
-FORMAT = "livelaban-effort-ensemble/2"  # the "projected" layout: two inputs, two outputs
 FORMAT_V1 = "livelaban-effort-ensemble/1"  # the one-input layouts: X [B, N, F] -> S
-LAYOUTS = ("slices", "branches", "padded", "pca_first", "union", "projected")
-DEFAULT_LAYOUT = "projected"
+FORMAT_V2 = "livelaban-effort-ensemble/2"  # "projected": X [M, F] -> Z [M, P]; ZG [B, N, P] -> S
+FORMAT_V3 = "livelaban-effort-ensemble/3"  # "hidden": X [M, F] -> A [M, N, H]; AG [B, N, H] -> S
+FORMAT = FORMAT_V3
+FORMAT_OF = {"projected": FORMAT_V2, "hidden": FORMAT_V3}  # the rest are FORMAT_V1
+LAYOUTS = ("slices", "branches", "padded", "pca_first", "union", "projected", "hidden")
+DEFAULT_LAYOUT = "hidden"
 OPSET = 17
 
 
@@ -248,6 +262,33 @@ def build_ensemble(
         y = node("Sigmoid", [node("Add", [node("MatMul", [h, const("w2", w2)], "a2"), const("b2", b2)], "a2b")], "y")
         s_ = node("ReduceSum", [y, const("ax0", np.array([0]), np.int64)], "s", keepdims=0)  # [B, 12]
         node("Reshape", [s_, const("shape_out", np.array([0, len(factors), 3]), np.int64)], "S")
+    elif layout == "hidden":
+        # X [M, F] -> A [M, N, sum H]: the projection, then each factor's first layer for all N variants at once.
+        pw, pb, poff = projection(factors, n_feat)
+        z = node("Add", [node("MatMul", ["X", const("proj_w", pw)], "zp"), const("proj_b", pb)], "z")
+        hs = [fm.nets.n_hidden for fm in factors]
+        hoff = np.concatenate([[0], np.cumsum(hs)])
+        parts = []
+        for i, (name, fm) in enumerate(zip(FACTORS, factors)):
+            zf = node("Slice", [z, const(f"{name}_plo", np.array([poff[i]]), np.int64),
+                                const(f"{name}_phi", np.array([poff[i + 1]]), np.int64), axis1], f"{name}_z")
+            w = np.transpose(fm.nets.w1, (1, 0, 2)).reshape(fm.nets.n_inputs, n_var * hs[i])  # [P, N * H]
+            a = node("MatMul", [zf, const(f"{name}_w1", w)], f"{name}_a")
+            parts.append(node("Reshape", [a, const(f"{name}_ashape", np.array([0, n_var, hs[i]]), np.int64)],
+                              f"{name}_a3"))
+        b1 = np.concatenate([fm.nets.b1 for fm in factors], axis=1)  # [N, sum H]
+        cat = node("Concat", parts, "a_cat", axis=2) if len(parts) > 1 else parts[0]
+        node("Add", [cat, const("b1", b1)], "A")
+        # AG [B, N, sum H] -> S [B, 4, 3]: sigmoid, the block-diagonal second layer, sigmoid, sum over N.
+        w2 = np.zeros((n_var, hoff[-1], 3 * len(factors)))
+        b2 = np.zeros((n_var, 1, 3 * len(factors)))
+        for i, fm in enumerate(factors):
+            w2[:, hoff[i] : hoff[i + 1], 3 * i : 3 * i + 3] = fm.nets.w2
+            b2[:, 0, 3 * i : 3 * i + 3] = fm.nets.b2
+        h = node("Transpose", [node("Sigmoid", ["AG"], "h")], "ht", perm=[1, 0, 2])  # [N, B, sum H]
+        y = node("Sigmoid", [node("Add", [node("MatMul", [h, const("w2", w2)], "a2"), const("b2", b2)], "a2b")], "y")
+        s_ = node("ReduceSum", [y, const("ax0", np.array([0]), np.int64)], "s", keepdims=0)  # [B, 12]
+        node("Reshape", [s_, const("shape_out", np.array([0, len(factors), 3]), np.int64)], "S")
     else:  # union
         hs = [fm.nets.n_hidden for fm in factors]
         off = np.concatenate([[0], np.cumsum(hs)])
@@ -273,13 +314,18 @@ def build_ensemble(
         inputs = [helper.make_tensor_value_info("X", TensorProto.FLOAT, ["M", n_feat]),
                   helper.make_tensor_value_info("ZG", TensorProto.FLOAT, ["B", n_var, n_proj])]
         outputs.insert(0, helper.make_tensor_value_info("Z", TensorProto.FLOAT, ["M", n_proj]))
+    elif layout == "hidden":
+        n_hid = int(hoff[-1])
+        inputs = [helper.make_tensor_value_info("X", TensorProto.FLOAT, ["M", n_feat]),
+                  helper.make_tensor_value_info("AG", TensorProto.FLOAT, ["B", n_var, n_hid])]
+        outputs.insert(0, helper.make_tensor_value_info("A", TensorProto.FLOAT, ["M", n_var, n_hid]))
     else:
         inputs = [helper.make_tensor_value_info("X", TensorProto.FLOAT, ["B", n_var, n_feat])]
     graph = helper.make_graph(nodes, "livelaban_effort", inputs, outputs, initializer=inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="livelaban")
     model.ir_version = 8
     meta = {
-        "format": FORMAT if layout == "projected" else FORMAT_V1,
+        "format": FORMAT_OF.get(layout, FORMAT_V1),
         "version": __version__,
         "feature_names": feature_names,
         "feature_index": feature_index.tolist(),
