@@ -16,6 +16,10 @@ would shift the arguments after them) refuse the message.
 Malformed input raises `MalformedPacket`: a datagram that is not OSC, is truncated, nests bundles deeper than
 `MAX_DEPTH`, or has an element size that is negative, unaligned or past its end (python-osc's own `OscBundle`
 loops forever on a negative element size, so bundles are framed here).
+
+`PacketLayout` serves senders that send the same datagram shape again and again (a VMC avatar every frame):
+learned from one datagram, it reads the float arguments of every later datagram of that shape in one numpy
+gather, and says None for any other datagram (which then goes through `split_packet`).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import struct
 from datetime import datetime, timedelta
 from typing import Any
 
+import numpy as np
 from pythonosc import osc_message
 from pythonosc.parsing import ntp
 
@@ -43,6 +48,7 @@ _CONSTANTS = {"T": True, "F": False, "N": None}
 _STRING, _RUN, _CONSTANT, _TIMETAG = 0, 1, 2, 3  # plan step kinds
 _PLANS: dict[bytes, tuple[str, tuple | None, tuple | None]] = {}  # type tag string → (tags, segments, steps)
 _HEADERS: dict[bytes, tuple[str, str, tuple | None, tuple | None]] = {}  # address + tags → (address, *plan)
+_ARG_WORDS = {"i": 1, "f": 1, "d": 2, "h": 2, "t": 2, "T": 0, "F": 0, "N": 0}  # 4-byte words per argument
 
 
 class MalformedPacket(DriverError):
@@ -224,3 +230,92 @@ def _python_osc(dgram: bytes, tags: str) -> OscMessage:
     except (osc_message.ParseError, UnicodeDecodeError, ValueError, IndexError, OverflowError) as exc:
         raise MalformedPacket(f"bad OSC message {dgram[:32]!r}: {exc}") from None
     return OscMessage(m.address, tags, m.params)
+
+
+class PacketLayout:
+    """The shape of one OSC datagram: its size, its messages, and which 4-byte words hold float32 arguments.
+
+    A datagram of the same size whose other words are all equal (bundle time tags aside, which `split_packet`
+    ignores) splits into the same messages, with the same addresses, tags, strings, ints and offsets: only the
+    floats can differ. `floats(dgram)` checks that and reads them; `messages` describes them in datagram order as
+    (address, tags, strings, first, count): the string arguments, and the message's floats `first` to
+    `first + count` of what `floats` returns (in argument order).
+    """
+
+    __slots__ = ("_expect", "_floats", "_mask", "messages", "size")
+
+    def __init__(self, dgram: bytes, messages: tuple, float_words: list[int], free_words: list[int]) -> None:
+        self.size, self.messages = len(dgram), messages
+        words = np.frombuffer(dgram, dtype=np.uint32)
+        self._mask = np.full(len(words), 0xFFFFFFFF, dtype=np.uint32)
+        self._mask[float_words + free_words] = 0
+        self._expect = words & self._mask
+        self._floats = np.array(float_words, dtype=np.intp)
+
+    @classmethod
+    def learn(cls, dgram: bytes) -> PacketLayout | None:
+        """The layout of `dgram`, or None when it holds something beyond strings and fixed-size arguments (or
+        is not valid OSC: `split_packet` is the judge of that)."""
+        if len(dgram) % 4:
+            return None
+        messages: list = []
+        float_words: list[int] = []
+        free_words: list[int] = []
+        try:
+            _learn(bytes(dgram), 0, len(dgram), 0, messages, float_words, free_words)
+        except (MalformedPacket, ValueError, UnicodeDecodeError):
+            return None
+        return cls(dgram, tuple(messages), float_words, free_words)
+
+    def floats(self, dgram: bytes) -> np.ndarray | None:
+        """The float32 arguments of `dgram` in message order, or None if `dgram` does not have this layout."""
+        if len(dgram) != self.size:
+            return None
+        words = np.frombuffer(dgram, dtype=np.uint32)
+        if not np.array_equal(words & self._mask, self._expect):
+            return None
+        return words[self._floats].view(">f4")
+
+
+def _learn(dgram: bytes, start: int, end: int, depth: int, messages: list, floats: list, free: list) -> None:
+    """`_walk` over `dgram[start:end]`, noting each message and where its arguments are (word indices)."""
+    if dgram.startswith(BUNDLE_TAG, start):
+        if depth >= MAX_DEPTH or end - start < 16:
+            raise MalformedPacket("bundle")
+        free += [start // 4 + 2, start // 4 + 3]  # the time tag
+        i = start + 16
+        while i < end:
+            if end - i < 4:
+                raise MalformedPacket("bundle")
+            (size,) = _INT32.unpack_from(dgram, i)
+            i += 4
+            if size <= 0 or size % 4 or i + size > end:
+                raise MalformedPacket("bundle")
+            _learn(dgram, i, i + size, depth + 1, messages, floats, free)
+            i += size
+        return
+    m = decode_message(dgram[start:end])  # the general decoder's verdict and values
+    name_end = dgram.index(0, start, end)
+    tag_start = start + ((name_end - start + 4) & ~3)
+    if tag_start >= end:
+        tags, i = "", tag_start
+    else:
+        tag_end = dgram.index(0, tag_start, end)
+        tags, i = dgram[tag_start + 1:tag_end].decode("ascii"), start + ((tag_end - start + 4) & ~3)
+    if tags != m.tags:
+        raise ValueError("tags")
+    strings, first = [], len(floats)
+    for tag in tags:
+        if tag == "s":
+            z = dgram.index(0, i, end)
+            strings.append(dgram[i:z].decode())
+            i = start + ((z - start + 4) & ~3)
+        elif tag in _ARG_WORDS:
+            if tag == "f":
+                floats.append(i // 4)
+            i += 4 * _ARG_WORDS[tag]
+        else:
+            raise ValueError("tag")  # blobs, arrays, ...: no fixed place
+    if i > end:
+        raise ValueError("short")
+    messages.append((m.address, tags, tuple(strings), first, len(floats) - first))

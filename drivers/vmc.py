@@ -55,7 +55,7 @@ import math
 import numpy as np
 
 from livelaban.drivers.osc_codec import (  # noqa: F401  (framing and decoding re-exported)
-    BUNDLE_TAG, MAX_DEPTH, TYPE_TAGS, MalformedPacket, OscMessage, decode_message, split_packet,
+    BUNDLE_TAG, MAX_DEPTH, TYPE_TAGS, MalformedPacket, OscMessage, PacketLayout, decode_message, split_packet,
 )
 from livelaban.errors import DriverError
 from livelaban.frame import Frame, StreamInfo
@@ -213,6 +213,84 @@ def forward_kinematics(root_position, root_rotation, local: dict, known: set[str
     return pos
 
 
+# The fast path: every bone a 4x4 transform, composed with its ancestors by pointer jumping (round r composes
+# each row with the row 2**r links up), so the whole tree takes `_JUMPS` batched matrix products, not 55 steps.
+_N = len(HUMAN_BONES)
+_ROOT, _TOP = _N, _N + 1  # rows of the root pose and of the identity the root hangs from
+_JUMPS = 4
+assert 2**_JUMPS >= max(_DEPTH.values()) + 2, "too few rounds for the deepest chain (bone .. Hips, root, top)"
+
+
+def _rotation_map() -> tuple[np.ndarray, np.ndarray]:
+    """(A, c) such that flat(M) = flat(q qᵀ) · A + c is the 4x4 transform rotating by the unit quaternion
+    q = (x, y, z, w), translation 0: R = I + 2 [[-yy-zz, xy-wz, xz+wy], [xy+wz, -xx-zz, yz-wx], [xz-wy, yz+wx, -xx-yy]]."""
+    k = {c: i for i, c in enumerate("xyzw")}
+    terms = {(0, 0): "-yy -zz", (0, 1): "+xy -wz", (0, 2): "+xz +wy", (1, 0): "+xy +wz", (1, 1): "-xx -zz",
+             (1, 2): "+yz -wx", (2, 0): "+xz -wy", (2, 1): "+yz +wx", (2, 2): "-xx -yy"}
+    a, c = np.zeros((16, 16)), np.zeros(16)
+    for (row, col), text in terms.items():
+        for term in text.split():
+            a[4 * k[term[1]] + k[term[2]], 4 * row + col] += 2.0 if term[0] == "+" else -2.0
+    c[[0, 5, 10, 15]] = 1.0
+    return a, c
+
+
+_ROTATION_MAP, _ROTATION_CONST = _rotation_map()
+_JUMP_CACHE: dict[bytes, tuple[np.ndarray, ...]] = {}  # known mask → the ancestor rows of each round
+
+
+def _jump_rows(known: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The ancestor row of every row in each round, bones hung from their nearest known ancestor."""
+    key = known.tobytes()
+    rows = _JUMP_CACHE.get(key)
+    if rows is None:
+        up = np.empty(_N + 2, dtype=np.intp)
+        up[_ROOT] = up[_TOP] = _TOP
+        for b, name in enumerate(HUMAN_BONES):
+            parent = PARENTS[name]
+            while parent is not None and not known[BONE_INDEX[parent]]:
+                parent = PARENTS[parent]
+            up[b] = _ROOT if parent is None else BONE_INDEX[parent]
+        rounds = [up]
+        for _ in range(_JUMPS - 1):
+            rounds.append(rounds[-1][rounds[-1]])
+        if len(_JUMP_CACHE) >= 256:  # a handful of masks occur in a stream; garbage must not grow memory
+            _JUMP_CACHE.clear()
+        rows = _JUMP_CACHE[key] = tuple(rounds)
+    return rows
+
+
+def forward_kinematics_rows(root_position, root_rotation, positions: np.ndarray, rotations: np.ndarray,
+                            present: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """`forward_kinematics` on arrays: world positions `[len(HUMAN_BONES), 3]` float64, Unity's coordinates.
+
+    Args:
+        root_position, root_rotation: the root's world pose (xyz; unit quaternion xyzw).
+        positions, rotations: `[55, 3]` local positions and `[55, 4]` unit local rotations (xyzw), rows in
+            `HUMAN_BONES` order; only the rows flagged `present` are read.
+        present: bool `[55]`, the bones of this frame; known: bool `[55]`, the bones the sender has ever sent.
+    """
+    q = np.empty((_N + 2, 4))
+    q[:_N] = rotations
+    q[_ROOT] = root_rotation
+    q[_TOP] = (0.0, 0.0, 0.0, 1.0)
+    m = ((q[:, :, None] * q[:, None, :]).reshape(-1, 16) @ _ROTATION_MAP + _ROTATION_CONST).reshape(-1, 4, 4)
+    m[:_N, :3, 3] = positions
+    m[_ROOT, :3, 3] = root_position
+    lost = known & ~present
+    if lost.any():
+        m[:_N][lost] = np.nan  # a known bone lost from this frame: nowhere to hang its descendants
+    ancestors, composed = np.empty_like(m), np.empty_like(m)
+    for up in _jump_rows(known):
+        m.take(up, axis=0, out=ancestors)
+        np.matmul(ancestors, m, out=composed)
+        m, composed = composed, m
+    out = m[:_N, :3, 3]
+    if not present.all():
+        out[~present] = np.nan
+    return out
+
+
 def unity_to_right_handed(positions: np.ndarray) -> np.ndarray:
     """Unity (left-handed, Y up, Z forward) → right-handed Y up, float32: negate Z (beyond float32 → NaN)."""
     with np.errstate(over="ignore"):
@@ -243,12 +321,50 @@ class OscAssembler:
             return []
 
 
+class _Plan:
+    """What one `PacketLayout` means to `VmcAssembler`: float indices of each bone's pose, the root's, the T's."""
+
+    __slots__ = ("delimited", "ignored", "p_idx", "q_idx", "root", "rows", "t")
+
+    def __init__(self, layout: PacketLayout) -> None:
+        rows, poses = [], []
+        self.root = self.t = None
+        self.delimited, self.ignored = False, 0
+        for address, tags, strings, first, _count in layout.messages:
+            if address == "/VMC/Ext/Bone/Pos":
+                if not tags.startswith(POSE_TAGS) or strings[0] not in BONE_INDEX or BONE_INDEX[strings[0]] in rows:
+                    raise ValueError("not a bone the fast path takes")  # bad, unknown or repeated: general path
+                rows.append(BONE_INDEX[strings[0]])
+                poses.append(first)
+            elif address == "/VMC/Ext/Root/Pos":
+                if not tags.startswith(POSE_TAGS):
+                    raise ValueError("bad root")
+                self.root = first
+            elif address == "/VMC/Ext/T":
+                if not tags.startswith("f"):
+                    raise ValueError("bad time")
+                self.t, self.delimited = first, True
+            elif address == "/VMC/Ext/OK":
+                self.delimited = True
+            else:
+                self.ignored += 1
+        self.rows = np.array(rows, dtype=np.intp)
+        self.p_idx = np.array(poses, dtype=np.intp).reshape(-1, 1) + np.arange(3)
+        self.q_idx = np.array(poses, dtype=np.intp).reshape(-1, 1) + np.arange(3, 7)
+
+
 class VmcAssembler(OscAssembler):
     """VMC datagrams in, `Frame`s of world joint positions out (see the module docstring for the policies).
+
+    A datagram with the layout of one seen before (same size, same addresses, names and tags: a sender sends its
+    avatar alike every frame) is read by its `PacketLayout`, its floats in one gather, and gives what the general
+    path gives; any other datagram, or one with a non-finite number, a zero quaternion or a bone already waiting,
+    takes the general path (`fast=False`: always).
 
     Args:
         performer: the performer id of the one stream (VMC carries a single avatar).
         source: copied into the `StreamInfo`.
+        fast: read repeated layouts by `PacketLayout` (the default); False decodes every message.
 
     Examples:
         >>> from pythonosc.osc_message_builder import OscMessageBuilder
@@ -267,10 +383,13 @@ class VmcAssembler(OscAssembler):
         (12.5, [0.0, 1.100000023841858, -0.25])
     """
 
-    def __init__(self, *, performer: str = "0", source: str = "vmc") -> None:
+    max_layouts = 16  # datagram layouts remembered (a sender uses a few; garbage must not grow memory)
+    learn_pause = 64  # datagrams taken by the general path before learning again after a layout failed to repeat
+
+    def __init__(self, *, performer: str = "0", source: str = "vmc", fast: bool = True) -> None:
         if not isinstance(performer, str) or not performer:
             raise DriverError(f"vmc: performer must be a non-empty string, got {performer!r}")
-        self.performer, self.source = performer, source
+        self.performer, self.source, self.fast = performer, source, bool(fast)
         self.info = StreamInfo(performer, HUMAN_BONES, 0.0, "y", source)
         self.streams: dict[str, StreamInfo] = {}
         self.counters: dict[str, int] = {}
@@ -283,21 +402,99 @@ class VmcAssembler(OscAssembler):
                               "frames": 0, "incomplete": 0, "rewinds": 0})
         self.last_error: str | None = None
         self.known: set[str] = set()
+        self._known = np.zeros(_N, dtype=bool)
         self._root_p: Vec = (0.0, 0.0, 0.0)
         self._root_q: Quat = (0.0, 0.0, 0.0, 1.0)
-        self._pending: dict[str, tuple[Vec, Quat]] = {}
+        self._p = np.zeros((_N, 3))  # the pending bones' local poses, rows flagged in `_has`
+        self._q = np.zeros((_N, 4))
+        self._has = np.zeros(_N, dtype=bool)
         self._pending_t: float | None = None
         self._last_t: float | None = None
         self._anchor: tuple[float, float] | None = None  # the last T and when it was received
         self._index = 0
+        self._layouts: dict[int, tuple[PacketLayout, _Plan | None]] = {}  # datagram size → layout, its plan
+        self._learn_wait = 0
+        self.layout_hits = 0  # datagrams read by a layout (not a counter of the stream: a measure of the fast path)
 
     def drop_partial(self) -> None:
         """Forget bones received since the last frame (after a silence they belong to no frame)."""
-        self._pending.clear()
+        self._has[:] = False
         self._pending_t = None
 
     def process(self, dgram: bytes, recv_s: float) -> list[Frame]:
         """Handle one datagram received at `recv_s`; a malformed one is counted and yields nothing."""
+        if not self.fast:
+            return self._general(dgram, recv_s)
+        entry = self._layouts.get(len(dgram))
+        if entry is not None:
+            floats = entry[0].floats(dgram)
+            if floats is not None:
+                if entry[1] is not None:
+                    out = self._fast(entry[1], floats, recv_s)
+                    if out is not None:
+                        self.layout_hits += 1
+                        return out
+                return self._general(dgram, recv_s)
+            self._learn_wait = self.learn_pause  # the layout did not repeat: learn again later, not every time
+        malformed = self.counters["malformed"]
+        out = self._general(dgram, recv_s)
+        if self.counters["malformed"] == malformed:
+            self._learn(dgram)
+        return out
+
+    def _learn(self, dgram: bytes) -> None:
+        if self._learn_wait > 0:
+            self._learn_wait -= 1
+            return
+        layout = PacketLayout.learn(dgram)
+        if layout is None:
+            return
+        try:
+            plan: _Plan | None = _Plan(layout)
+        except ValueError:
+            plan = None  # valid OSC the fast path does not take: the general path, without learning it again
+        if len(self._layouts) >= self.max_layouts:
+            self._layouts.clear()
+        self._layouts[len(dgram)] = (layout, plan)
+
+    def _fast(self, plan: _Plan, floats: np.ndarray, recv_s: float) -> list[Frame] | None:
+        """`_general` for a datagram of a known layout, or None (nothing changed) when the general path must judge."""
+        if not np.isfinite(floats).all():
+            return None
+        v = floats.astype(np.float64)
+        rows = plan.rows
+        if rows.size:
+            if self._has[rows].any():  # a bone again before a delimiter: the general path closes the frame
+                return None
+            q = v[plan.q_idx]
+            n = np.sqrt(q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + q[:, 2] * q[:, 2] + q[:, 3] * q[:, 3])
+            if not (n > 1e-6).all():
+                return None
+        root = None
+        if plan.root is not None:
+            x, y, z, qx, qy, qz, qw = v[plan.root:plan.root + 7].tolist()
+            rn = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+            if not rn > 1e-6:
+                return None
+            root = (x, y, z), (qx / rn, qy / rn, qz / rn, qw / rn)
+        if rows.size:
+            self._p[rows] = v[plan.p_idx]
+            self._q[rows] = q / n[:, None]
+            self._has[rows] = True
+        if root is not None:
+            self._root_p, self._root_q = root
+        self.counters["packets"] += 1
+        self.counters["ignored"] += plan.ignored
+        t_here = None
+        if plan.t is not None:
+            t_here = self._pending_t = float(v[plan.t])
+            self._anchor = (t_here, recv_s)
+        if plan.delimited and self._has.any():
+            return self._close(recv_s, t_here)
+        return []
+
+    def _general(self, dgram: bytes, recv_s: float) -> list[Frame]:
+        """Every message decoded and checked on its own (the reference the layouts must equal)."""
         out: list[Frame] = []
         delimited = False
         t_here: float | None = None
@@ -308,12 +505,15 @@ class VmcAssembler(OscAssembler):
                 if pose is None:
                     continue
                 name, p, q = pose
-                if name not in BONE_INDEX:
+                row = BONE_INDEX.get(name)
+                if row is None:
                     self.counters["unknown_bones"] += 1
                     continue
-                if name in self._pending:  # no delimiter between two poses of one bone: a new frame began
+                if self._has[row]:  # no delimiter between two poses of one bone: a new frame began
                     out.extend(self._close(recv_s, None))
-                self._pending[name] = (p, q)
+                self._p[row] = p
+                self._q[row] = q
+                self._has[row] = True
             elif address == "/VMC/Ext/Root/Pos":
                 pose = self._pose(m)
                 if pose is not None:
@@ -330,7 +530,7 @@ class VmcAssembler(OscAssembler):
                 delimited = True
             else:
                 self.counters["ignored"] += 1
-        if delimited and self._pending:
+        if delimited and self._has.any():
             out.extend(self._close(recv_s, t_here))
         return out
 
@@ -351,8 +551,8 @@ class VmcAssembler(OscAssembler):
         return params[0], (vals[0], vals[1], vals[2]), q
 
     def _close(self, recv_s: float, t_here: float | None) -> list[Frame]:
-        local = self._pending
-        self._pending = {}
+        present = self._has.copy()
+        self._has[:] = False
         t = t_here if t_here is not None else self._pending_t
         self._pending_t = None
         if t is None and self._anchor is not None:  # keep one clock: the sender's, run on by the receive time
@@ -361,10 +561,12 @@ class VmcAssembler(OscAssembler):
             self.counters["rewinds"] += 1  # the sender's clock went back: it restarted
         if t is not None:
             self._last_t = t
-        if self.known - local.keys():
+        if (self._known & ~present).any():
             self.counters["incomplete"] += 1
-        self.known |= local.keys()
-        world = forward_kinematics(self._root_p, self._root_q, local, self.known)
+        if (present & ~self._known).any():
+            self._known |= present
+            self.known = {HUMAN_BONES[i] for i in np.flatnonzero(self._known)}
+        world = forward_kinematics_rows(self._root_p, self._root_q, self._p, self._q, present, self._known)
         positions = unity_to_right_handed(world)
         if self.performer not in self.streams:
             self.streams[self.performer] = self.info

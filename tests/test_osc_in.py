@@ -20,8 +20,8 @@ from scipy.spatial.transform import Rotation
 from livelaban.drivers.base import open_driver
 from livelaban.drivers.osc_in import MarkerAssembler, OscInDriver
 from livelaban.drivers.vmc import (
-    BONE_INDEX, HUMAN_BONES, PARENTS, TOPOLOGICAL, VmcAssembler, forward_kinematics, quat_mul, quat_rotate,
-    split_packet, unit_quaternion,
+    BONE_INDEX, HUMAN_BONES, PARENTS, TOPOLOGICAL, PacketLayout, VmcAssembler, forward_kinematics,
+    forward_kinematics_rows, quat_mul, quat_rotate, split_packet, unit_quaternion,
 )
 from livelaban.errors import DriverError, EndOfStream
 from livelaban.markers import MarkerMap
@@ -181,6 +181,31 @@ def test_fk_equals_quat_helpers_composition_bit_for_bit():
         assert n_placed == len(local) if k % 2 == 0 else n_placed < len(local)  # lost parents cut chains
 
 
+def test_array_kinematics_equal_the_reference_on_random_poses():
+    """`forward_kinematics_rows` (the assembler's, by matrix products) equals the per-bone `forward_kinematics`,
+    with bones missing, bones never sent, and known bones lost from the frame (their chains NaN)."""
+    rng = np.random.default_rng(2024)
+    n_lost = 0
+    for k in range(200):
+        local = {n: (tuple(rng.normal(0.0, 0.3, size=3)), unit_quaternion(rng.normal(size=4)))
+                 for n in HUMAN_BONES if rng.random() > (0.0 if k % 4 == 0 else 0.2)}
+        known = (set(HUMAN_BONES) if k % 3 == 0 else set(local) if k % 3 == 1
+                 else set(local) | {n for n in HUMAN_BONES if rng.random() > 0.5})
+        root = (tuple(rng.normal(size=3)), unit_quaternion(rng.normal(size=4)))
+        positions, rotations = rng.normal(size=(55, 3)), rng.normal(size=(55, 4))  # rows not present: junk
+        present = np.zeros(55, dtype=bool)
+        for name, (p, q) in local.items():
+            positions[BONE_INDEX[name]], rotations[BONE_INDEX[name]] = p, q
+            present[BONE_INDEX[name]] = True
+        known_rows = np.array([n in known for n in HUMAN_BONES])
+        expected = forward_kinematics(*root, local, known)
+        got = forward_kinematics_rows(*root, positions, rotations, present, known_rows)
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(expected))
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
+        n_lost += int(np.isnan(expected).any(axis=1).sum() > (~present).sum())
+    assert n_lost > 20  # lost parents really cut chains in many of the poses
+
+
 def _ancestors(bone):
     while PARENTS[bone] is not None:
         bone = PARENTS[bone]
@@ -266,6 +291,60 @@ def test_vmc_bad_messages_are_counted_and_skipped():
     extra = _msg("/VMC/Ext/Bone/Pos", "Hips", 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 2.0, "extra", 9)  # extras ignored
     (frame,) = _feed(vmc, [extra.dgram, _msg("/VMC/Ext/OK", 1).dgram])
     np.testing.assert_allclose(frame.positions[0], (0.0, 1.0, 0.0))
+
+
+def _random_vmc_stream(rng, n_frames):
+    """Datagrams of both layouts with what a real stream brings: moving bones, lost datagrams, a bone with a NaN
+    or a zero quaternion, blend shapes in the bundle, a T of its own, a bone sent twice without a delimiter."""
+    out = []
+    for k in range(n_frames):
+        rot = {n: tuple(Rotation.random(random_state=rng).as_quat()) for n in SKELETON if rng.random() < 0.5}
+        layout = "single" if k % 2 else "vmc"
+        dgrams = _vmc_datagrams(rot, root=tuple(rng.normal(size=3)), t=0.1 * k if k % 5 else None, layout=layout)
+        if k % 7 == 3:
+            dgrams = dgrams[1:]  # the first bundle was lost
+        if k % 11 == 4:
+            dgrams.append(_bundle(_bone("Hips", (0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 0.0)), _msg("/VMC/Ext/OK", 1)).dgram)
+        if k % 13 == 5:
+            dgrams.append(_bundle(_bone("Spine", (0.0, float("nan"), 0.0)), _msg("/VMC/Ext/OK", 1)).dgram)
+        if k % 9 == 2:
+            dgrams.insert(0, _bundle(_msg("/VMC/Ext/Blend/Val", "Joy", float(rng.random())),
+                                     _msg("/VMC/Ext/Blend/Apply")).dgram)
+        if k % 17 == 6:
+            dgrams += [_bone("Hips", (0.0, 1.0, 0.0)).dgram, _bone("Hips", (0.0, 1.1, 0.0)).dgram,
+                       _msg("/VMC/Ext/T", 0.1 * k + 0.05).dgram]
+        out += dgrams
+    return out
+
+
+def test_repeated_layouts_give_exactly_what_the_general_path_gives():
+    """The fast path (a learned `PacketLayout`, floats in one gather) equals message-by-message decoding: the same
+    frames bit for bit and the same counters, on a stream with every irregularity the assembler handles."""
+    dgrams = _random_vmc_stream(np.random.default_rng(99), 120)
+    fast, general = VmcAssembler(), VmcAssembler(fast=False)
+    for i, d in enumerate(dgrams):
+        a, b = fast.process(d, 10.0 + i), general.process(d, 10.0 + i)
+        assert [(f.index, f.t_s, f.recv_s) for f in a] == [(f.index, f.t_s, f.recv_s) for f in b], i
+        for fa, fb in zip(a, b):
+            np.testing.assert_array_equal(fa.positions, fb.positions)
+    assert fast.counters == general.counters and fast.known == general.known
+    assert general.counters["frames"] > 100 and general.counters["bad_messages"] > 5
+    assert fast.layout_hits > len(dgrams) // 2  # most datagrams did take the fast path
+
+
+def test_packet_layout_reads_the_floats_of_its_shape_only():
+    frame = _vmc_datagrams(t=1.5, layout="single")[0]
+    layout = PacketLayout.learn(frame)
+    moved = _vmc_datagrams({"RightUpperArm": RAISE_Z90}, root=(3.0, 0.0, -1.0), t=9.25, layout="single")[0]
+    floats = layout.floats(moved)
+    expected = [p for m in split_packet(moved) for p in m.params if isinstance(p, float)]
+    assert floats is not None and floats.astype(float).tolist() == expected
+    stamped = moved[:8] + bytes([0, 0, 0, 1, 2, 3, 4, 5]) + moved[16:]  # another bundle time tag: still its shape
+    assert layout.floats(stamped) is not None
+    renamed = moved.replace(b"RightUpperArm", b"RightUpperLeg")  # same size, another bone: not this layout
+    assert len(renamed) == len(moved) and layout.floats(renamed) is None
+    assert layout.floats(moved[:-4]) is None and PacketLayout.learn(moved[:-4]) is None  # truncated
+    assert PacketLayout.learn(_msg("/blob", b"abc").dgram) is None  # a blob has no fixed place
 
 
 def test_split_packet_keeps_order_through_nested_bundles():
