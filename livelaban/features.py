@@ -347,6 +347,7 @@ class FeatureStream:
     preallocated per-start tables (running sums and extrema of each segment start), so each frame costs
     O(max_len) per series plus O(1) per segment and feature; only the front and center maxima of the distances
     from the start and the back and center maxima of the distances from the end are brute force over the window.
+    Planned by selection: each quantity is computed only for the columns (or points) some selected feature needs.
 
     Examples:
         >>> import numpy as np
@@ -364,14 +365,14 @@ class FeatureStream:
         ):
             raise LivelabanError(f"need integers 1 <= min_len <= max_len, got {min_len!r}, {max_len!r}")
         self.min_len, self.max_len = int(min_len), int(max_len)
-        self.plan = plan = _Plan(select)
+        self.plan = _Plan(select)
         self.kinematics = kin.Kinematics(fps=fps)
         self.fps = self.kinematics.fps
         self.lag = self.kinematics.lag
-        self.n_features = plan.n_sel
+        self.n_features = self.plan.n_sel
         n_win = max_len + 1
         self._lengths = lengths = np.arange(min_len, max_len + 1)
-        self._half = lengths // 2
+        self._half = half = lengths // 2
         lf = lengths.astype(np.float64)[:, None]
         self._lf, self._inv, self._two_inv = lf, 1.0 / lf, 2.0 / lf
         self._kk = np.arange(n_win, dtype=np.float64)[:, None]
@@ -379,71 +380,191 @@ class FeatureStream:
         # (L - j) / L inside the segment: the back weight at k = j frames before the end, and the front weight
         # at i = j frames after the start; `_w_half` keeps only j >= L - L//2 (the center's half at that end).
         self._w = np.where(j <= lf, (lf - j) / lf, 0.0)
-        self._w_half = np.where(j >= lf - self._half[:, None], self._w, 0.0)
+        self._w_half = np.where(j >= lf - half[:, None], self._w, 0.0)
         self._j = np.arange(1, n_win)
-        self._jf = self._j.astype(np.float64)[:, None]
-        # Sparse table of range extrema: level q spans 2**q frames; [e - L, e] is covered by two spans.
-        self._n_levels = int(np.log2(n_win)) + 1
-        self._level = np.floor(np.log2(lengths + 1)).astype(np.int64)
-        self._span = 2**self._level
-        # Where each selected feature sits in the per-frame block [kind][mask * 3 + stat][column].
-        self._n_a, self._pts_s, self._pts_e = plan.a_cols.size, plan.points[KIND_START], plan.points[KIND_END]
-        sizes = np.array([self._n_a, self._pts_s.size, self._pts_e.size])
-        t = _TABLE[plan.select]
-        local = np.zeros(plan.n_sel, dtype=np.int64)
-        for kind, universe in enumerate((plan.a_cols, self._pts_s, self._pts_e)):
-            on = t[:, 0] == kind
-            local[on] = np.searchsorted(universe, t[on, 1])
-        stat = np.where(t[:, 3] == MAX, 1, np.where(t[:, 3] == MIN, 2, 0))
-        # Pieces come 15 per present kind (A, S, E), slot mask * 3 + stat; each selected feature is a column.
-        first = np.cumsum([0] + [15 * (n > 0) for n in sizes])[:3]
-        piece = first[t[:, 0]] + t[:, 2] * 3 + stat
-        self._gather = [(int(q), local[piece == q], np.nonzero(piece == q)[0]) for q in np.unique(piece)]
-        wsum = np.stack([(lf[:, 0] + 1) / 2, (lf[:, 0] + 1) / 2, _center_sum(lf[:, 0]), lf[:, 0] + 1], axis=1)
-        is_mean = t[:, 3] == MEAN
-        self._scale = np.ones((lengths.size, plan.n_sel))
-        fixed = is_mean & (t[:, 2] != ZCB)
-        self._scale[:, fixed] = 1.0 / wsum[:, t[fixed, 2]]
-        # Kinematics-column extrema under front, back and center come unscaled from the block (1/L, 2/L here).
-        ext = (t[:, 0] == KIND_SERIES) & (stat > 0)
-        for mask, factor in ((FRONT, 1.0), (BACK, 1.0), (CENTER, 2.0)):
-            on = ext & (t[:, 2] == mask)
-            self._scale[:, on] = factor / lf
-        self._zc_mean = np.nonzero(is_mean & (t[:, 2] == ZCB))[0]
-        self._zero_s = np.zeros((lengths.size, self._pts_s.size))
-        self._zero_e = np.zeros((lengths.size, self._pts_e.size))
+        # Index tables by r = e % n_win (the ring slot of the newest frame e), so that no index is computed
+        # per frame. Per-start tables are [frame slot, start slot]: frame e updates the contiguous row r.
+        r = np.arange(n_win)[:, None]
+        self._jrot = ((r - np.arange(n_win)[None, :]) % n_win).astype(np.float64)[:, :, None]  # e - start
+        self._i_back = (r - lengths) % n_win  # start slots of [e - L, e]
+        self._i_mid = ((r - lengths + half) % n_win) * n_win + (r - lengths) % n_win  # at frame e - L + L//2
+        self._i_upd = (r - self._j) % n_win  # start slots of e - 1 .. e - max_len
+        self._i_rot = (r - np.arange(n_win)[None, :]) % n_win
+        rc = np.arange(n_win + 1)[:, None]  # the prefix sums' ring has n_win + 1 rows
+        self._i_cl, self._i_ch = (rc - lengths - 1) % (n_win + 1), (rc - half - 1) % (n_win + 1)
+        n_levels = int(np.log2(n_win)) + 1
+        level = np.floor(np.log2(lengths + 1)).astype(np.int64)
+        self._st_q = [(q, 2**q, 2 ** (q - 1)) for q in range(1, n_levels)]
+        self._i_st1 = level * n_win + (r - lengths) % n_win  # sparse-table rows covering [e - L, e]
+        self._i_st2 = level * n_win + (r - 2**level + 1) % n_win
+        self._n_levels = n_levels
+        self._layout()
         self.reset()
+
+    def _layout(self) -> None:
+        """Plan by selection: which columns each quantity needs, and where it sits in the per-frame block.
+
+        The block `_big` [n_win, width] holds every computed quantity in column slots (rows = frames back from
+        the end, or segment lengths from row min_len); one gather `_perm` then picks the selected features.
+        """
+        t = _TABLE[self.plan.select]
+        kind, col, mask = t[:, 0], t[:, 1], t[:, 2]
+        stat = np.where(t[:, 3] == MAX, 1, np.where(t[:, 3] == MIN, 2, 0))
+
+        def need(k: int, m: int, st: int) -> np.ndarray:
+            return np.unique(col[(kind == k) & (mask == m) & (stat == st)])
+
+        def first(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # a, then the rest of b
+            return np.concatenate((a, np.setdiff1d(b, a))).astype(np.int64)
+
+        slots: dict[tuple[int, int, int], tuple[int, np.ndarray]] = {}
+        width = 0
+
+        def alloc(cols: np.ndarray, *keys: tuple[int, int, int]) -> int:
+            nonlocal width
+            for key in keys:
+                slots[key] = (width, cols)
+            width += cols.size
+            return width - cols.size
+
+        S, ST, EN = KIND_SERIES, KIND_START, KIND_END
+        # Kinematics columns. Sums from running prefix sums: C0 over u, C1 over fbc (the front, back and center
+        # sums), Cz over uz; the block holds the differences `dl` (even and zc_boundary sums) and f, b, c sums.
+        fbc = np.union1d(np.union1d(need(S, FRONT, 0), need(S, BACK, 0)), need(S, CENTER, 0)).astype(np.int64)
+        u, uz = first(fbc, need(S, EVEN, 0)), need(S, ZCB, 0)
+        self._nu, self._nf, self._nz = u.size, fbc.size, uz.size
+        self._o_dl = alloc(u, (S, EVEN, 0))
+        alloc(fbc)
+        alloc(uz, (S, ZCB, 0))
+        self._o_fbc = alloc(fbc, (S, FRONT, 0))
+        alloc(fbc, (S, BACK, 0))
+        alloc(fbc, (S, CENTER, 0))
+        self._want_mid = bool(need(S, CENTER, 0).size)
+        # Front and center-second-half extrema: max/min accumulation of k x(e - k) over the window (all rows).
+        cm, cn = need(S, CENTER, 1), need(S, CENTER, 2)
+        gp, gn = first(cm, need(S, FRONT, 1)), first(cn, need(S, FRONT, 2))
+        self._ngp, self._ngn, self._ncm, self._ncn = gp.size, gn.size, cm.size, cn.size
+        self._o_g = alloc(gp, (S, FRONT, 1))
+        alloc(gn, (S, FRONT, 2))
+        # Back and center-first-half extrema: per-start running max/min of i x(s + i), then the center.
+        hp, hn = first(cm, need(S, BACK, 1)), first(cn, need(S, BACK, 2))
+        self._nhp, self._nhn = hp.size, hn.size
+        # Distances from the start: per-start running [sum d, sum i d, sum z d, max d, max i d, max z d].
+        ps = np.unique(col[kind == ST])
+        self._ns = ns = ps.size
+        self._o_h = alloc(hp, (S, BACK, 1))
+        alloc(hn, (S, BACK, 2))
+        self._o_ts = alloc(ps, (ST, EVEN, 0))
+        alloc(ps)
+        alloc(ps, (ST, ZCB, 0))
+        alloc(ps, (ST, EVEN, 1))
+        alloc(ps, (ST, BACK, 1))  # max i d, times 1/L in `_scale`
+        alloc(ps, (ST, ZCB, 1))
+        self._o_c = alloc(cm, (S, CENTER, 1))
+        alloc(cn, (S, CENTER, 2))
+        # Range extrema of x and z x (sparse table): [x over em | z x over zm | x over en | z x over zn].
+        em, zm, en, zn = (need(S, m, st) for st in (1, 2) for m in (EVEN, ZCB))
+        self._nsp_max, self._nsp = em.size + zm.size, em.size + zm.size + en.size + zn.size
+        self._o_sp = alloc(em, (S, EVEN, 1))
+        alloc(zm, (S, ZCB, 1))
+        alloc(en, (S, EVEN, 2))
+        alloc(zn, (S, ZCB, 2))
+        zpart = np.zeros(self._nsp, dtype=bool)
+        zpart[em.size : em.size + zm.size] = True
+        zpart[self._nsp_max + en.size :] = True
+        self._sp_z = np.nonzero(zpart)[0]
+        self._o_ss = alloc(ps, (ST, FRONT, 0))
+        alloc(ps, (ST, BACK, 0))
+        alloc(ps, (ST, CENTER, 0))
+        # Brute-force maxima of d(s, s + i) over the window, only for the points they are selected for:
+        # table points pb = [front only, both, center only], so each is one contiguous run.
+        pf, pc = need(ST, FRONT, 1), need(ST, CENTER, 1)
+        pb = np.concatenate((np.setdiff1d(pf, pc), np.intersect1d(pf, pc), np.setdiff1d(pc, pf))).astype(np.int64)
+        self._pb_f = slice(0, pf.size)
+        self._pb_c = slice(pf.size - np.intersect1d(pf, pc).size, pb.size)
+        self._o_sf = alloc(pb[self._pb_f], (ST, FRONT, 1))
+        self._o_sc = alloc(pb[self._pb_c], (ST, CENTER, 1))
+        # Distances from the end: cumulative sums and maxima of [d, k d, z d] over the window (all rows).
+        pe = np.unique(col[kind == EN])
+        self._ne = ne = pe.size
+        self._o_ec = alloc(pe, (EN, EVEN, 0))
+        alloc(pe)
+        alloc(pe, (EN, ZCB, 0))
+        self._o_eg = alloc(pe, (EN, EVEN, 1))
+        alloc(pe, (EN, FRONT, 1))  # max k d, times 1/L in `_scale`
+        alloc(pe, (EN, ZCB, 1))
+        self._o_es = alloc(pe, (EN, FRONT, 0))
+        alloc(pe, (EN, BACK, 0))
+        alloc(pe, (EN, CENTER, 0))
+        pbk, pcc = need(EN, BACK, 1), need(EN, CENTER, 1)
+        self._o_eb = alloc(pbk, (EN, BACK, 1))
+        self._o_eb2 = alloc(pcc, (EN, CENTER, 1))
+        self._width = width
+        # The points the distances need, and where the start, brute-force and end points sit among them.
+        pts = np.union1d(ps, pe).astype(np.int64)
+        self._pts = pts
+        self._ps_i, self._pe_i = np.searchsorted(pts, ps), np.searchsorted(pts, pe)
+        self._pb_i = np.searchsorted(pts, pb)
+        self._pc_s = np.searchsorted(ps, pb[self._pb_c])  # the center points among the start points
+        self._pbk_i, self._pcc_i = np.searchsorted(pts, pbk), np.searchsorted(pts, pcc)
+        self._pcc_e = np.searchsorted(pe, pcc)
+        # Per frame, one gather of the kinematics row: the increments of the prefix sums, the ring columns, the
+        # per-start and sparse-table columns.
+        self._frame_cols = np.concatenate((u, fbc, uz, gp, gn, hp, hn, em, zm, en, zn)).astype(np.int64)
+        c = np.cumsum([0, u.size + fbc.size + uz.size, gp.size + gn.size, hp.size + hn.size, self._nsp])
+        self._f_inc, self._f_ring, self._f_h, self._f_sp = (slice(c[k], c[k + 1]) for k in range(4))
+        # The selected features: positions in the block, and the scale each is multiplied by at the end.
+        self._perm = np.empty(self.plan.n_sel, dtype=np.int64)
+        for f in range(self.plan.n_sel):
+            off, cols = slots[(int(kind[f]), int(mask[f]), int(stat[f]))]
+            self._perm[f] = off + int(np.nonzero(cols == col[f])[0][0])
+        lengths = self._lengths.astype(np.float64)
+        lf = self._lf
+        wsum = np.stack([(lengths + 1) / 2, (lengths + 1) / 2, _center_sum(lengths), lengths + 1], axis=1)
+        is_mean = t[:, 3] == MEAN
+        self._scale = np.ones((lengths.size, self.plan.n_sel))
+        fixed = is_mean & (mask != ZCB)
+        self._scale[:, fixed] = 1.0 / wsum[:, mask[fixed]]
+        # Extrema that come unscaled from the block: 1/L or 2/L here.
+        ext = (kind == S) & (stat > 0)
+        for m, factor in ((FRONT, 1.0), (BACK, 1.0), (CENTER, 2.0)):
+            on = ext & (mask == m)
+            self._scale[:, on] = factor / lf
+        on = ((kind == ST) & (mask == BACK) & (stat == 1)) | ((kind == EN) & (mask == FRONT) & (stat == 1))
+        self._scale[:, on] = 1.0 / lf
+        self._zc_mean = np.nonzero(is_mean & (mask == ZCB))[0]
 
     def reset(self) -> None:
         """Forget all history (a fresh stream)."""
         self.kinematics.reset()
         n_win = self.max_len + 1
-        # The last n_win rows by frame index, each window one contiguous view; frames before the first read
-        # as zeros, and as invalid.
-        self._x = RingBuffer(capacity=n_win, shape=(self._n_a,), dtype=np.float64, fill=0.0)
-        self._pos = RingBuffer(capacity=n_win, shape=(_N_POINTS, 3), dtype=np.float64, fill=0.0)
+        n_l = self._lengths.size
+        # The last n_win frames by frame index, each window one contiguous view; frames before the first read as 0.
+        self._x = RingBuffer(capacity=n_win, shape=(self._ngp + self._ngn,), dtype=np.float64, fill=0.0)
+        self._pos = RingBuffer(capacity=n_win, shape=(self._pts.size, 3), dtype=np.float64, fill=0.0)
         self._z = RingBuffer(capacity=n_win, shape=(), dtype=np.float64, fill=0.0)
-        self._bad = RingBuffer(capacity=n_win, shape=(), dtype=bool, fill=True)
-        # Per start s (row s % n_win) and i = 0..max_len frames later, of x(s + i) for each column:
-        # [max, min] over i' <= i of i' x(s + i').
-        self._ha = np.zeros((n_win, n_win, 2 * self._n_a))
-        # [level, tau % n_win]: [max x, max z x, min x, min z x] over frames tau .. tau + 2**level - 1.
-        self._st = np.zeros((self._n_levels, n_win, 4 * self._n_a))
-        # Running prefix sums (see `_series_block`), row t % (max_len + 2) for frame t. Read by gathers, never as
-        # a window, and shifted in place by `_rebase`: a plain array, not a `RingBuffer`.
-        self._cring = np.zeros((n_win + 1, 3 * self._n_a))
+        self._last_bad = -1  # the newest frame whose row is NaN (frames before the first count as invalid)
+        # Per-start tables [frame slot, start slot, ...] of start s at frame f: [max, min] over i' <= f - s of
+        # i' x(s + i') for the back and center columns, then the distance-from-start sums and maxima.
+        self._ha = np.zeros((n_win, n_win, self._nhp + self._nhn + 6 * self._ns))
+        # [level, tau % n_win]: extrema over frames tau .. tau + 2**level - 1, in the sparse-table layout.
+        self._st = np.zeros((self._n_levels, n_win, self._nsp))
+        # Running prefix sums [C0 | C1 | Cz], row t % (max_len + 2) for frame t; read by gathers, never as a window,
+        # and shifted in place by `_rebase`: a plain array, not a `RingBuffer`.
+        self._cring = np.zeros((n_win + 1, self._nu + self._nf + self._nz))
         self._base = 0
-        # Of d(s, s + i) = |p(s + i) - p(s)|: [sum d, sum i d, sum z d, max d, max i d, max z d] over i' <= i.
-        self._ts = np.zeros((n_win, n_win, 6 * self._pts_s.size))
-        self._d2 = np.zeros((n_win, self._pts_s.size, n_win))  # d(s, s + i) itself, [start, point, i]
-        # Scratch for the per-frame gathers (np.take(..., out=)): temporaries this size would otherwise be
-        # mapped and faulted in afresh on every frame.
-        n_l, n_a, n_s, n_e = self._lengths.size, self._n_a, self._pts_s.size, self._pts_e.size
+        self._d2 = np.zeros((n_win, self._pb_i.size, n_win))  # d(s, s + i) for the brute-force points
+        # The per-frame block and scratch, filled in place (temporaries this size would be mapped and faulted
+        # in afresh on every frame).
+        nh = self._ha.shape[2]
         shapes = {
-            "prev": (n_win - 1, 2 * n_a), "r1": (n_l, 4 * n_a), "r2": (n_l, 4 * n_a), "rmax": (n_l, 2 * n_a),
-            "rmin": (n_l, 2 * n_a), "dl": (n_l, 3 * n_a), "dh": (n_l, 3 * n_a), "hl": (n_l, 2 * n_a),
-            "hh": (n_l, 2 * n_a), "dg": (n_l, n_s, n_win), "ys": (n_l, n_s, n_win), "ye": (n_l, n_e, n_win),
-            "res": (self.plan.n_sel, n_l),
+            "big": (n_win, self._width), "frame": (self._frame_cols.size,), "kx": (n_win, self._ngp + self._ngn),
+            "new": (n_win, self._nhp + self._nhn), "mid": (n_l, nh), "gmid": (n_l, self._ngp + self._ngn),
+            "r1": (n_l, self._nsp), "r2": (n_l, self._nsp), "dh": (n_l, self._nu + self._nf + self._nz),
+            "k1": (n_l, self._nf), "k1h": (n_l, self._nf), "tmp": (n_l, self._nf), "v3": (n_win, 3 * self._ns),
+            "dg": (n_l, self._pb_i.size, n_win), "ys": (n_l, self._pb_i.size, n_win), "dkz": (n_win, 3 * self._ne),
+            "ye": (n_l, self._pbk_i.size + self._pcc_i.size, n_win), "sel": (n_l, self.plan.n_sel), "zs": (n_l,),
+            "ts": (n_l, self._ns), "te": (n_l, self._ne),
         }  # fmt: skip
         self._buf = {k: np.zeros(v) for k, v in shapes.items()}
 
@@ -458,164 +579,215 @@ class FeatureStream:
 
     def _push(self, e: int, row: np.ndarray) -> np.ndarray:
         n_win = self.max_len + 1
-        i = e % n_win
-        bad = bool(np.isnan(row).any())
-        self._x.push(e, 0.0 if bad else row[self.plan.a_cols])
-        self._pos.push(e, 0.0 if bad else row[_POS0 : _POS0 + 3 * _N_POINTS].reshape(_N_POINTS, 3))
-        self._z.push(e, 0.0 if bad else row[_ZMASK])
-        self._bad.push(e, bad)
+        r, prv = e % n_win, (e - 1) % n_win
+        buf = self._buf
+        big = buf["big"]
+        blk = big[self.min_len :]  # row L - min_len: segment [e - L, e]
+        fr = np.take(row, self._frame_cols, out=buf["frame"])
+        pos = row[_POS0 : _POS0 + 3 * _N_POINTS].reshape(_N_POINTS, 3)[self._pts]
+        z0 = row[_ZMASK]
+        if np.isnan(row).any():  # frames of NaN rows count as 0 and mark every segment that holds them
+            self._last_bad = e
+            fr[:] = 0.0
+            pos[:] = 0.0
+            z0 = 0.0
+        self._x.push(e, fr[self._f_ring])
+        self._pos.push(e, pos)
+        self._z.push(e, z0)
         lo = e - self.max_len  # windows of frames e - max_len .. e, reversed: newest first, [k] at frame e - k
         z = self._z.window(lo, e + 1)[::-1]
-        upd = (e - self._j) % n_win  # rows of the starts e - 1 .. e - max_len
-        starts = (e - self._lengths) % n_win
-        blocks = []
-        if self._n_a:
-            blocks += self._series_block(e, i, self._x.window(lo, e + 1)[::-1], z, upd, starts)
-        if self._pts_s.size or self._pts_e.size:
+        ha = self._ha
+        if self._nu + self._nz:
+            self._prefix_sums(e, fr, z0, blk)
+        if self._ngp + self._ngn:
+            kx = np.multiply(self._kk, self._x.window(lo, e + 1)[::-1], out=buf["kx"])
+            o, ngp, ngn = self._o_g, self._ngp, self._ngn
+            np.maximum.accumulate(kx[:, :ngp], axis=0, out=big[:, o : o + ngp])
+            np.minimum.accumulate(kx[:, ngp:], axis=0, out=big[:, o + ngp : o + ngp + ngn])
+        nhp, nhs = self._nhp, self._nhp + self._nhn
+        if nhs:  # per-start [max, min] of i x(s + i), i = e - s: row r from row r - 1
+            new = np.multiply(self._jrot[r], fr[self._f_h], out=buf["new"])
+            np.maximum(ha[prv, :, :nhp], new[:, :nhp], out=ha[r, :, :nhp])
+            np.minimum(ha[prv, :, nhp:nhs], new[:, nhp:], out=ha[r, :, nhp:nhs])
+        d = None
+        if self._pts.size:
             pr = self._pos.window(lo, e + 1)[::-1]
-            if self._pts_s.size:
-                blocks += self._start_block(i, pr, z, upd, starts)
-            if self._pts_e.size:
-                blocks += self._end_block(pr, z)
-        res_t = self._buf["res"]  # feature-major: row writes are contiguous
-        for q, cols, rows in self._gather:
-            res_t[rows] = blocks[q][:, cols].T
-        res = res_t.T
+            d = kin._norm(pr - pr[0])  # d[k] = |p(e - k) - p(e)|, [n_win, n_points]
+        ns = self._ns
+        if ns:  # per-start sums and maxima of d(s, e) = d[e - s]: [sum d, sum i d, sum z d, max d, max i d, max z d]
+            v3 = buf["v3"]
+            v = np.take(d[:, self._ps_i], self._i_rot[r], axis=0, out=v3[:, :ns])
+            np.multiply(self._jrot[r], v, out=v3[:, ns : 2 * ns])
+            np.multiply(z0, v, out=v3[:, 2 * ns :])
+            np.add(ha[prv, :, nhs : nhs + 3 * ns], v3, out=ha[r, :, nhs : nhs + 3 * ns])
+            np.maximum(ha[prv, :, nhs + 3 * ns :], v3, out=ha[r, :, nhs + 3 * ns :])
+        if ha.shape[2]:
+            ha[r, r] = 0.0  # the start e itself
+            np.take(ha[r], self._i_back[r], axis=0, out=blk[:, self._o_h : self._o_h + ha.shape[2]])
+            mid = None
+            if self._ncm + self._ncn or ns:
+                mid = np.take(ha.reshape(n_win * n_win, -1), self._i_mid[r], axis=0, out=buf["mid"])
+            if self._ncm + self._ncn:
+                o, ngp, ncm, ncn = self._o_c, self._ngp, self._ncm, self._ncn
+                g = np.take(big[:, self._o_g : self._o_g + ngp + self._ngn], self._half, axis=0, out=buf["gmid"])
+                np.maximum(g[:, :ncm], mid[:, :ncm], out=blk[:, o : o + ncm])
+                np.minimum(g[:, ngp : ngp + ncn], mid[:, nhp : nhp + ncn], out=blk[:, o + ncm : o + ncm + ncn])
+            if ns:
+                self._start_block(e, d, blk, mid[:, nhs:])
+        if self._nsp:
+            self._sparse_table(e, fr[self._f_sp], z0, blk)
+        if self._ne:
+            self._end_block(d, z, big, blk)
+        res = np.take(blk, self._perm, axis=1, out=buf["sel"], mode="wrap")
         if self._zc_mean.size:
-            zsum = np.cumsum(z)[self._lengths]
-            self._scale[:, self._zc_mean] = np.divide(1.0, zsum, out=np.zeros_like(zsum), where=zsum > 0)[:, None]
-        res *= self._scale
-        res[np.cumsum(self._bad.window(lo, e + 1)[::-1])[self._lengths] > 0] = np.nan
-        return np.ascontiguousarray(res, dtype=np.float32)
+            zs = np.cumsum(z)[self._lengths]
+            self._scale[:, self._zc_mean] = np.divide(1.0, zs, out=np.zeros_like(zs), where=zs > 0)[:, None]
+        out = np.empty(res.shape, dtype=np.float32)
+        np.multiply(res, self._scale, out=out)
+        first_bad = e - self._last_bad - self.min_len  # rows L >= e - last_bad hold a NaN row
+        if first_bad < out.shape[0]:
+            out[max(first_bad, 0) :] = np.nan
+        return out
 
-    def _sums(self, c0l, k1l, c0h, k1h):
-        """Front, back and center sums from prefix sums of x and k x (k frames back from the end)."""
-        front = k1l * self._inv
-        center = self._two_inv * (k1h + self._lf * (c0l - c0h) - (k1l - k1h))
-        return front, c0l - front, center
-
-    def _series_block(self, e, i, xw, z, upd, starts) -> list[np.ndarray]:
-        n = self._n_a
-        n_win = self.max_len + 1
-        buf = self._buf
-        ha2 = self._ha.reshape(n_win * n_win, -1)  # flat views, for single-index gathers
-        st2 = self._st.reshape(self._n_levels * n_win, -1)
-        x = xw[0]  # frame e (xw, z: the window newest first)
-        zx = z[0] * x
-        # Per-start extrema of i x(s + i), one diagonal per frame.
-        prev = np.take(ha2, upd * n_win + self._j - 1, axis=0, out=buf["prev"])
-        new = self._jf * x
-        np.maximum(prev[:, :n], new, out=prev[:, :n])
-        np.minimum(prev[:, n:], new, out=prev[:, n:])
-        ha2[upd * n_win + self._j] = prev
-        self._ha[i, 0] = 0.0
-        # Sparse table of range extrema of x and z x.
-        st = self._st
-        st[0, i, :n], st[0, i, n : 2 * n], st[0, i, 2 * n : 3 * n], st[0, i, 3 * n :] = x, zx, x, zx
-        for q in range(1, self._n_levels):
-            a, b = st[q - 1, (e - 2**q + 1) % n_win], st[q - 1, (e - 2 ** (q - 1) + 1) % n_win]
-            row = st[q, (e - 2**q + 1) % n_win]
-            np.maximum(a[: 2 * n], b[: 2 * n], out=row[: 2 * n])
-            np.minimum(a[2 * n :], b[2 * n :], out=row[2 * n :])
-        lengths, half = self._lengths, self._half
-        r1 = np.take(st2, self._level * n_win + starts, axis=0, out=buf["r1"])
-        r2 = np.take(st2, self._level * n_win + (e - self._span + 1) % n_win, axis=0, out=buf["r2"])
-        rmax = np.maximum(r1[:, : 2 * n], r2[:, : 2 * n], out=buf["rmax"])
-        rmin = np.minimum(r1[:, 2 * n :], r2[:, 2 * n :], out=buf["rmin"])
-        # Running prefix sums C(t) = [sum x, sum (tau - base) x, sum z x] over tau <= t, one ring row per frame.
-        n_c = n_win + 1
+    def _prefix_sums(self, e, fr, z0, blk) -> None:
+        """Sums of the kinematics columns: running prefix sums C(t) = [sum x, sum (tau - base) x, sum z x]."""
+        nu, nf, nz = self._nu, self._nf, self._nz
+        n_c = self.max_len + 2
         if e - self._base >= self.REBASE:
             self._rebase(e)
+        inc = fr[self._f_inc]
+        inc[nu : nu + nf] *= e - self._base
+        inc[nu + nf :] *= z0
         cr = self._cring
-        ci = e % n_c
-        cur = cr[(e - 1) % n_c] + np.concatenate((x, (e - self._base) * x, zx))
-        cr[ci] = cur
-        dl = np.subtract(cur, np.take(cr, (e - lengths - 1) % n_c, axis=0, out=buf["dl"]), out=buf["dl"])
-        dh = np.subtract(cur, np.take(cr, (e - half - 1) % n_c, axis=0, out=buf["dh"]), out=buf["dh"])
+        rc = e % n_c
+        cur = np.add(cr[(e - 1) % n_c], inc, out=cr[rc])
+        dl = blk[:, self._o_dl : self._o_dl + nu + nf + nz]
+        np.take(cr, self._i_cl[rc], axis=0, out=dl)
+        np.subtract(cur, dl, out=dl)
+        if not nf:
+            return
+        buf = self._buf
         t = float(e - self._base)
-        c0l, c0h = dl[:, :n], dh[:, :n]
-        k1l = t * c0l - dl[:, n : 2 * n]  # sum over k <= L of k x(e - k)
-        k1h = t * c0h - dh[:, n : 2 * n]
-        kx = self._kk * xw  # k x(e - k), newest first
-        gmax = np.maximum.accumulate(kx, axis=0)
-        gmin = np.minimum.accumulate(kx, axis=0)
-        hl = np.take(ha2, starts * n_win + lengths, axis=0, out=buf["hl"])
-        hh = np.take(ha2, starts * n_win + half, axis=0, out=buf["hh"])
-        front, back, center = self._sums(c0l, k1l, c0h, k1h)
-        # Extrema under front, back and center are scaled by 1/L or 2/L in `_scale`, after the gather.
-        return [
-            front, gmax[lengths], gmin[lengths],
-            back, hl[:, :n], hl[:, n:],
-            center, np.maximum(gmax[half], hh[:, :n]), np.minimum(gmin[half], hh[:, n:]),
-            c0l, rmax[:, :n], rmin[:, :n],
-            dl[:, 2 * n :], rmax[:, n:], rmin[:, n:],
-        ]  # fmt: skip
+        c0l, c1l = dl[:, :nf], dl[:, nu : nu + nf]
+        o = self._o_fbc
+        front, back, center = blk[:, o : o + nf], blk[:, o + nf : o + 2 * nf], blk[:, o + 2 * nf : o + 3 * nf]
+        k1l = np.multiply(t, c0l, out=buf["k1"])
+        np.subtract(k1l, c1l, out=k1l)  # sum over k <= L of k x(e - k)
+        np.multiply(k1l, self._inv, out=front)
+        np.subtract(c0l, front, out=back)
+        if not self._want_mid:
+            return
+        dh = np.take(cr, self._i_ch[rc], axis=0, out=buf["dh"])
+        np.subtract(cur, dh, out=dh)
+        c0h = dh[:, :nf]
+        k1h = np.multiply(t, c0h, out=buf["k1h"])
+        np.subtract(k1h, dh[:, nu : nu + nf], out=k1h)
+        self._center(c0l, k1l, c0h, k1h, center)
+
+    def _center(self, c0l, k1l, c0h, k1h, out) -> None:
+        """two_inv (k1h + L (c0l - c0h) - (k1l - k1h)), in this order of operations (k1h is overwritten)."""
+        tmp = self._buf["tmp"][:, : out.shape[1]]
+        np.subtract(c0l, c0h, out=tmp)
+        np.multiply(self._lf, tmp, out=tmp)
+        np.add(k1h, tmp, out=tmp)
+        np.subtract(k1l, k1h, out=k1h)
+        np.subtract(tmp, k1h, out=tmp)
+        np.multiply(self._two_inv, tmp, out=out)
 
     def _rebase(self, e: int) -> None:
         """Move the origin of the running sums to frame e - 1 so that they stay small on endless streams."""
-        n = self._n_a
+        nu, nf = self._nu, self._nf
         n_c = self.max_len + 2
         cr = self._cring
         new_base = e - 1
-        cr[:, n : 2 * n] -= (new_base - self._base) * cr[:, :n]
+        cr[:, nu : nu + nf] -= (new_base - self._base) * cr[:, :nf]
         cr -= cr[(e - 1) % n_c].copy()
         self._base = new_base
 
-    def _start_block(self, i, pr, z, upd, starts) -> list[np.ndarray]:
-        pts = self._pts_s
-        n = pts.size
-        d = kin._norm(pr[:, pts] - pr[0, pts])  # d[k] = d(e - k, e), k = 0..max_len
-        self._d2[upd, :, self._j] = d[1:]
-        self._d2[i, :, 0] = 0.0
-        v = d[1:]
-        ts = self._ts
-        prev = ts[upd, self._j - 1]
-        for slot, (val, op) in enumerate(
-            ((v, np.add), (self._jf * v, np.add), (z[0] * v, np.add),
-             (v, np.maximum), (self._jf * v, np.maximum), (z[0] * v, np.maximum))
-        ):  # fmt: skip
-            op(prev[:, slot * n : (slot + 1) * n], val, out=prev[:, slot * n : (slot + 1) * n])
-        ts[upd, self._j] = prev
-        ts[i, 0] = 0.0
-        tl, th = ts[starts, self._lengths], ts[starts, self._half]
-        a0l, a1l, azl, mel, mbl, mzl = (tl[:, k * n : (k + 1) * n] for k in range(6))
-        a0h, a1h, mbh = th[:, :n], th[:, n : 2 * n], th[:, 4 * n : 5 * n]
-        back = a1l * self._inv
-        front = a0l - back
-        center = self._two_inv * (a1h + self._lf * (a0l - a0h) - (a1l - a1h))
-        # Front and center maxima: brute force over the window, only when selected.
-        zero = fmax = cmax = self._zero_s
-        want_f, want_c = ((KIND_START, m, 1) in self.plan.groups for m in (FRONT, CENTER))
-        if want_f or want_c:
-            dg = np.take(self._d2, starts, axis=0, out=self._buf["dg"])  # [n_lengths, n, n_win]: d(s, s + i)
-            y = self._buf["ys"]
-            if want_f:
-                fmax = np.multiply(self._w[:, None, :], dg, out=y).max(axis=2)
-            if want_c:
-                second = 2.0 * np.multiply(self._w_half[:, None, :], dg, out=y).max(axis=2)
-                cmax = np.maximum(self._two_inv * mbh, second)
-        return [front, fmax, zero, back, mbl * self._inv, zero, center, cmax, zero, a0l, mel, zero, azl, mzl, zero]
+    def _sparse_table(self, e, vals, z0, blk) -> None:
+        """Even and zc_boundary extrema: a sparse table of range extrema of x and z x (2 lookups per segment)."""
+        n_win = self.max_len + 1
+        r = e % n_win
+        st = self._st
+        nmax, nsp = self._nsp_max, self._nsp
+        st[0, r] = vals
+        st[0, r, self._sp_z] *= z0
+        for q, span, hspan in self._st_q:
+            a, b = st[q - 1, (e - span + 1) % n_win], st[q - 1, (e - hspan + 1) % n_win]
+            row = st[q, (e - span + 1) % n_win]
+            np.maximum(a[:nmax], b[:nmax], out=row[:nmax])
+            np.minimum(a[nmax:], b[nmax:], out=row[nmax:])
+        st2 = st.reshape(self._n_levels * n_win, -1)
+        r1 = np.take(st2, self._i_st1[r], axis=0, out=self._buf["r1"])
+        r2 = np.take(st2, self._i_st2[r], axis=0, out=self._buf["r2"])
+        o = self._o_sp
+        np.maximum(r1[:, :nmax], r2[:, :nmax], out=blk[:, o : o + nmax])
+        np.minimum(r1[:, nmax:], r2[:, nmax:], out=blk[:, o + nmax : o + nsp])
 
-    def _end_block(self, pr, z) -> list[np.ndarray]:
-        pts = self._pts_e
-        n = pts.size
-        d = kin._norm(pr[:, pts] - pr[0, pts])  # d[k] = |p(e - k) - p(e)|
-        dkz = np.concatenate((d, self._kk * d, z[:, None] * d), axis=1)
-        c = np.cumsum(dkz, axis=0)
-        gmax = np.maximum.accumulate(dkz, axis=0)
-        cl, ch = c[self._lengths], c[self._half]
-        gml, gmh = gmax[self._lengths], gmax[self._half]
-        front, back, center = self._sums(cl[:, :n], cl[:, n : 2 * n], ch[:, :n], ch[:, n : 2 * n])
-        dt = d.T[None]  # [1, n, n_win]
-        # Back and center maxima: brute force over the window, only when selected.
+    def _start_block(self, e, d, blk, mid) -> None:
+        """Distances from the start: sums from the per-start table, front and center maxima brute force."""
+        n_win = self.max_len + 1
+        r = e % n_win
+        ns = self._ns
+        o = self._o_ts
+        a0l, a1l = blk[:, o : o + ns], blk[:, o + ns : o + 2 * ns]
+        a0h, a1h, mbh = mid[:, :ns], mid[:, ns : 2 * ns], mid[:, 4 * ns : 5 * ns]
+        o = self._o_ss
+        front, back, center = blk[:, o : o + ns], blk[:, o + ns : o + 2 * ns], blk[:, o + 2 * ns : o + 3 * ns]
+        np.multiply(a1l, self._inv, out=back)
+        np.subtract(a0l, back, out=front)
+        tmp = self._buf["ts"]
+        np.subtract(a0l, a0h, out=tmp)
+        np.multiply(self._lf, tmp, out=tmp)
+        np.add(a1h, tmp, out=tmp)
+        np.subtract(tmp, a1l - a1h, out=tmp)
+        np.multiply(self._two_inv, tmp, out=center)
+        nb = self._pb_i.size
+        if not nb:
+            return
+        self._d2[self._i_upd[r], :, self._j] = d[1:, self._pb_i]
+        self._d2[r, :, 0] = 0.0
+        dg = np.take(self._d2, self._i_back[r], axis=0, out=self._buf["dg"])  # [n_lengths, nb, n_win]: d(s, s + i)
+        y = self._buf["ys"]
+        f, c = self._pb_f, self._pb_c
+        if f.stop > f.start:
+            np.multiply(self._w[:, None, :], dg[:, f], out=y[:, f]).max(axis=2, out=blk[:, self._o_sf : self._o_sf + f.stop])
+        if c.stop > c.start:
+            second = 2.0 * np.multiply(self._w_half[:, None, :], dg[:, c], out=y[:, c]).max(axis=2)
+            o, n = self._o_sc, c.stop - c.start
+            np.maximum(self._two_inv * mbh[:, self._pc_s], second, out=blk[:, o : o + n])
+
+    def _end_block(self, d, z, big, blk) -> None:
+        """Distances from the end: cumulative sums and maxima over the window, back and center maxima brute force."""
+        ne = self._ne
+        dkz = self._buf["dkz"]
+        de = np.take(d, self._pe_i, axis=1, out=dkz[:, :ne])  # d[k] = |p(e - k) - p(e)|
+        np.multiply(self._kk, de, out=dkz[:, ne : 2 * ne])
+        np.multiply(z[:, None], de, out=dkz[:, 2 * ne :])
+        oc, og = self._o_ec, self._o_eg
+        c = np.cumsum(dkz, axis=0, out=big[:, oc : oc + 3 * ne])
+        gmax = np.maximum.accumulate(dkz, axis=0, out=big[:, og : og + 3 * ne])
+        cl = c[self.min_len :]
+        ch = c[self._half]
+        o = self._o_es
+        front, back, center = blk[:, o : o + ne], blk[:, o + ne : o + 2 * ne], blk[:, o + 2 * ne : o + 3 * ne]
+        np.multiply(cl[:, ne : 2 * ne], self._inv, out=front)
+        np.subtract(cl[:, :ne], front, out=back)
+        tmp = self._buf["te"]
+        np.subtract(cl[:, :ne], ch[:, :ne], out=tmp)
+        np.multiply(self._lf, tmp, out=tmp)
+        np.add(ch[:, ne : 2 * ne], tmp, out=tmp)
+        np.subtract(tmp, cl[:, ne : 2 * ne] - ch[:, ne : 2 * ne], out=tmp)
+        np.multiply(self._two_inv, tmp, out=center)
+        nb, nc = self._pbk_i.size, self._pcc_i.size
+        if not nb + nc:
+            return
         y = self._buf["ye"]
-        zero = bmax = cmax = self._zero_e
-        if (KIND_END, BACK, 1) in self.plan.groups:
-            bmax = np.multiply(self._w[:, None, :], dt, out=y).max(axis=2)
-        if (KIND_END, CENTER, 1) in self.plan.groups:
-            first = 2.0 * np.multiply(self._w_half[:, None, :], dt, out=y).max(axis=2)
-            cmax = np.maximum(self._two_inv * gmh[:, n : 2 * n], first)
-        return [
-            front, gml[:, n : 2 * n] * self._inv, zero, back, bmax, zero, center, cmax, zero,
-            cl[:, :n], gml[:, :n], zero, cl[:, 2 * n :], gml[:, 2 * n :], zero,
-        ]  # fmt: skip
+        if nb:
+            dt = d[:, self._pbk_i].T[None]  # [1, nb, n_win]
+            np.multiply(self._w[:, None, :], dt, out=y[:, :nb]).max(axis=2, out=blk[:, self._o_eb : self._o_eb + nb])
+        if nc:
+            dt = d[:, self._pcc_i].T[None]
+            first = 2.0 * np.multiply(self._w_half[:, None, :], dt, out=y[:, nb:]).max(axis=2)
+            gmh = gmax[self._half, ne : 2 * ne]
+            np.maximum(self._two_inv * gmh[:, self._pcc_e], first, out=blk[:, self._o_eb2 : self._o_eb2 + nc])
