@@ -54,6 +54,7 @@ def _names() -> tuple[str, ...]:
 
 _SERIES_NAMES = _names()
 N_COLS = len(_SERIES_NAMES)
+N_SERIES = N_COLS - 3 * N_POINTS - 1  # the feature columns; then positions and the mask
 
 
 def series_names() -> tuple[str, ...]:
@@ -68,19 +69,28 @@ def _coeffs(fps: float) -> np.ndarray:
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
-    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2])
+    sq = v * v
+    return np.sqrt(sq[..., 0] + sq[..., 1] + sq[..., 2])
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
+    aa, bb = np.concatenate((a, a), axis=-1), np.concatenate((b, b), axis=-1)  # [x, y, z, x, y, z]
+    return aa[..., 1:4] * bb[..., 2:5] - aa[..., 2:5] * bb[..., 1:4]  # component c: a[c+1] b[c+2] - a[c+2] b[c+1]
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+    pr = a * b
+    return pr[..., 0] + pr[..., 1] + pr[..., 2]
+
+
+def _block_columns() -> np.ndarray:
+    """Where each series column sits in the per-point block [5, 17] that `_rows` fills (flattened)."""
+    names = ["displacement.norm", "displacement.x", "displacement.y", "displacement.z", "velocity.norm",
+             "velocity.x", "velocity.y", "velocity.z", "acceleration.norm", "acceleration.x", "acceleration.y",
+             "acceleration.z", "zero_crossing", "distance_from_sternum", "distance_from_shoulder", "curvature",
+             "torsion"]  # fmt: skip
+    at = {f"{point}.{name}": i * len(names) + k for i, point in enumerate(MODEL_POINTS) for k, name in enumerate(names)}
+    return np.array([at[name] for name in _SERIES_NAMES[:N_SERIES]])
 
 
 def _rows(p: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
@@ -99,11 +109,11 @@ def _rows(p: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
     a_tan = _dot(v, a) / np.sqrt(damp)
     # frame f = SG_HALF + 1 + index: a crossing between f - 1 and f (a step over ZC_EPS, not noise about 0)
     zc = ((a_tan[1:] < 0) != (a_tan[:-1] < 0)) & (np.abs(a_tan[1:] - a_tan[:-1]) > ZC_EPS)
-    zw = zc[:, _WRIST]
     n_out = m - SUPPORT + 1
     t0 = BACK - 1  # first output frame in window coordinates
+    zw = zc[:, _WRIST]
     zmask = np.zeros(n_out, dtype=bool)
-    for d in range(-ZC_RADIUS, ZC_RADIUS + 1):
+    for d in range(-ZC_RADIUS, ZC_RADIUS + 1):  # the wrist's crossings at t - 2 .. t + 2 of each output frame t
         i0 = t0 + d - (SG_HALF + 1)
         zmask |= zw[i0 : i0 + n_out]
 
@@ -111,35 +121,29 @@ def _rows(p: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
     v, a, j, speed, damp = v[sl], a[sl], j[sl], speed[sl], damp[sl]
     va = _cross(v, a)
     va_norm = _norm(va)
-    curvature = np.minimum(va_norm / (damp * np.sqrt(damp)), CURVATURE_MAX)
-    torsion = np.clip(_dot(va, j) / (va_norm * va_norm + C_EPS * C_EPS), -TORSION_MAX, TORSION_MAX)
     pos = p[t0 : t0 + n_out]
-    disp = pos - p[t0 - 1 : t0 - 1 + n_out]
-    zc_out = zc[t0 - (SG_HALF + 1) : t0 - (SG_HALF + 1) + n_out]
-    d_sternum = _norm(pos - pos[:, _STERNUM : _STERNUM + 1])
-    d_shoulder = _norm(pos - pos[:, _SHOULDER : _SHOULDER + 1])
-
+    # Per point: displacement, velocity, acceleration (norm, x, y, z), zero crossing, distances from the
+    # sternum and the shoulder, curvature, torsion.
+    block = np.empty((n_out, N_POINTS, 17))
+    disp = np.subtract(pos, p[t0 - 1 : t0 - 1 + n_out], out=block[..., 1:4])
+    block[..., 0] = _norm(disp)
+    block[..., 4] = speed
+    block[..., 5:8] = v
+    block[..., 8] = _norm(a)
+    block[..., 9:12] = a
+    block[..., 12] = zc[t0 - (SG_HALF + 1) : t0 - (SG_HALF + 1) + n_out]
+    block[..., 13:15] = _norm(pos[:, :, None] - pos[:, None, [_STERNUM, _SHOULDER]])
+    np.minimum(va_norm / (damp * np.sqrt(damp)), CURVATURE_MAX, out=block[..., 15])
+    torsion = np.maximum(_dot(va, j) / (va_norm * va_norm + C_EPS * C_EPS), -TORSION_MAX, out=block[..., 16])
+    np.minimum(torsion, TORSION_MAX, out=torsion)  # a clip, without np.clip's Python overhead
     out = np.empty((n_out, N_COLS))
-    col = 0
-    for i in range(N_POINTS):
-        for vec in (disp, v, a):
-            out[:, col] = _norm(vec[:, i])
-            out[:, col + 1 : col + 4] = vec[:, i]
-            col += 4
-        out[:, col] = zc_out[:, i]
-        col += 1
-        if i != _STERNUM:
-            out[:, col] = d_sternum[:, i]
-            col += 1
-        if i != _SHOULDER:
-            out[:, col] = d_shoulder[:, i]
-            col += 1
-        out[:, col] = curvature[:, i]
-        out[:, col + 1] = torsion[:, i]
-        col += 2
-    out[:, col : col + 3 * N_POINTS] = pos.reshape(n_out, 3 * N_POINTS)
+    np.take(block.reshape(n_out, -1), _BLOCK_COLUMNS, axis=1, out=out[:, :N_SERIES])
+    out[:, N_SERIES:-1] = pos.reshape(n_out, 3 * N_POINTS)
     out[:, -1] = zmask
     return out
+
+
+_BLOCK_COLUMNS = _block_columns()
 
 
 def _check_points(points: np.ndarray, shape_tail: tuple[int, ...], what: str) -> np.ndarray:
