@@ -53,14 +53,20 @@ peaks:
   # Bins in the moving average that makes the dynamic threshold (paper: 100).
   window: 100
   # threshold method: the minimum peak size; the thresholds sit half of it above and below the average.
-  min_peak: 6.0
+  min_peak: 2.0
   # extrema method: consecutive surviving extrema differ in height by at least this.
-  prune: 14.0
+  prune: 8.0
   # Send provisional boundaries (from end votes, 5 frames late) before the final ones.
   provisional: true
   # The provisional picker sees only end votes (about half the final height): its min_peak and prune are
   # the ones above times this.
   provisional_scale: 0.5
+  # Where a peak's boundary sits: max (the paper's: its highest bin) or centroid (the centre of mass of
+  # the peak's bins above its floor, at most window / 2 bins from the maximum).
+  locate: centroid
+  # Boundaries closer than this many frames are merged, the higher staying (0: off); adds min_gap - 1
+  # frames of lag. min_peak, prune, locate and min_gap: chosen by `python bench/tune_segmenter.py`.
+  min_gap: 20
 
 osc:
   # Where events go: udp://host:port or tcp://host:port, one or more.

@@ -18,6 +18,7 @@ each picker; the defaults in `config.yaml` are those numbers.
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from pathlib import Path
 
@@ -63,58 +64,126 @@ def all_ratings(points, model, cfg):
             np.stack([ratings[k] for k in keys]), n)
 
 
-CONFIDENCES = (0.5, 0.55, 0.6, 0.62, 0.64, 0.66, 0.7)
-SIZES = (2.0, 4.0, 6.0, 8.0, 10.0, 14.0, 20.0, 30.0)  # min_peak (threshold) and prune (extrema), in votes
+CONFIDENCES = (0.55, 0.6, 0.65)
+LOCATES = ("max", "centroid")
+MIN_GAPS = (0, 20, 30)  # frames; 20 = the shortest candidate segment
+SIZES = {"threshold": (2.0, 4.0, 6.0, 8.0, 10.0), "extrema": (6.0, 8.0, 10.0, 14.0, 20.0)}  # min_peak, prune
+KNOBS = {"threshold": "min_peak", "extrema": "prune"}
+F1_SLACK = 0.02  # settings within this of the best mean F1 at ±0.5 s compete on the mean error at ±1 s
+
+
+def choose(rows: list) -> tuple:
+    """Of (f1, error, ...) rows, the one with the smallest error among those within F1_SLACK of the best F1."""
+    best = max(r[0] for r in rows)
+    return min((r for r in rows if r[0] >= best - F1_SLACK), key=lambda r: (r[1], -r[0]))
+
+
+def cached_ratings(seed: int, model, cfg, cache: Path | None):
+    """`all_ratings` of the tuning session `seed`, from `cache` when it holds them for this model."""
+    import hashlib
+    from importlib import resources
+
+    onnx = Path(cfg.model.path) if cfg.model.path else resources.files("livelaban") / "models" / "effort.onnx"
+    key = hashlib.sha256(onnx.read_bytes()).hexdigest()[:12]
+    path = cache / f"ratings-seed{seed}-{key}.npz" if cache else None
+    if path is not None and path.exists():
+        d = np.load(path)
+        return d["starts"], d["ends"], d["ratings"], int(d["n"]), d["truth"].tolist()
+    points, truth = session_points(seed, cfg)
+    starts, ends, ratings, n = all_ratings(points, model, cfg)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, starts=starts, ends=ends, ratings=ratings, n=n, truth=np.asarray(truth))
+    return starts, ends, ratings, n, truth
+
+
+def pick(hist: np.ndarray, method: str, size: float, locate: str, min_gap: int, window: int):
+    from livelaban.peaks import make_picker
+
+    kw = {"min_peak": size} if method == "threshold" else {"prune": size}
+    picker = make_picker(method, window=window, locate=locate, min_gap=min_gap, **kw)
+    return [f for f, _ in picker.peaks_in(hist)]
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default="")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4])
+    ap.add_argument("--cache", default="", help="folder for the ratings of each session (keyed by the model file)")
+    ap.add_argument("--top", type=int, default=5, help="settings listed per picker")
     args = ap.parse_args(argv)
 
     from livelaban.config import Config, replace_in
     from livelaban.evaluate import boundary_scores
     from livelaban.histogram import histogram_offline
-    from livelaban.peaks import extrema_peaks, threshold_peaks
     from livelaban.scorer import classify
     from livelaban.wiring import load_model
 
+    if 0 in args.seeds:
+        ap.error("seed 0 is the demo session, kept for evaluation: tune on other seeds")
     cfg = replace_in(Config(), "model.path", args.model)
     model = load_model(cfg)
+    print(f"model: {model!r}")
     sessions = []
     for seed in args.seeds:
-        points, truth = session_points(seed, cfg)
-        starts, ends, ratings, n = all_ratings(points, model, cfg)
+        starts, ends, ratings, n, truth = cached_ratings(seed, model, cfg, Path(args.cache) if args.cache else None)
         sessions.append((starts, ends, ratings, n, truth))
         least = ratings.max(axis=2).min(axis=1)
         print(f"tuning session seed {seed}: {n} frames, {len(truth)} true boundaries, {len(starts)} rated "
               f"segments; least-factor confidence quantiles 10/50/90 %: "
               f"{np.quantile(least, [0.1, 0.5, 0.9]).round(3).tolist()}")
 
-    results: dict[tuple, list] = {}
+    results: dict[tuple, list] = {}  # (method, confidence, locate, min_gap, size) -> per session scores
     for c in CONFIDENCES:
         for starts, ends, ratings, n, truth in sessions:
             w = classify(ratings, vote="hard", confidence=c)
             keep = w > 0
             votes = list(zip(starts[keep].tolist(), w[keep].tolist())) + list(zip(ends[keep].tolist(), w[keep].tolist()))
             hist = histogram_offline(votes, n)
-            for size in SIZES:
-                for method, peaks in (("threshold", threshold_peaks(hist, window=cfg.peaks.window, min_peak=size)),
-                                      ("extrema", extrema_peaks(hist, prune=size))):
-                    pred = [f for f, _ in peaks]
-                    s = boundary_scores(pred, truth, fps=cfg.resample.rate_hz, n_frames=n)["tolerances"][0.5]
-                    mae = s["mae_frames"] if s["mae_frames"] == s["mae_frames"] else 99.0
-                    results.setdefault((method, c, size), []).append((s["f1"], mae, len(pred), len(truth)))
-    for method in ("threshold", "extrema"):
-        knob = "min_peak" if method == "threshold" else "prune"
-        rows = [(np.mean([r[0] for r in v]), -np.mean([r[1] for r in v]), k, v)
-                for k, v in results.items() if k[0] == method]
-        f1, neg_mae, (_, c, size), v = max(rows, key=lambda r: (r[0], r[1]))
-        found = ", ".join(f"{r[2]} found / {r[3]} true" for r in v)
-        print(f"{method}: confidence {c:g}, {knob} {size:g} -> mean F1@0.5s {f1:.3f}, mean error "
-              f"{-neg_mae:.1f} frames ({found})")
+            for method, sizes in SIZES.items():
+                for size, locate, gap in itertools.product(sizes, LOCATES, MIN_GAPS):
+                    pred = pick(hist, method, size, locate, gap, cfg.peaks.window)
+                    t = boundary_scores(pred, truth, fps=cfg.resample.rate_hz, n_frames=n)["tolerances"]
+                    results.setdefault((method, c, locate, gap, size), []).append(
+                        (t[0.5]["f1"], _mae(t[1.0]), _mae(t[0.5]), len(pred), len(truth)))
+
+    def summary(key) -> tuple:
+        a = np.array([r[:3] for r in results[key]])
+        return a[:, 0].mean(), a[:, 1].mean(), a[:, 2].mean(), key
+
+    def line(f1, mae1, mae05, key) -> str:
+        method, c, locate, gap, size = key
+        found = ", ".join(f"{r[3]}/{r[4]}" for r in results[key])
+        return (f"confidence {c:g}, {KNOBS[method]} {size:g}, locate {locate}, min_gap {gap}: F1@0.5s {f1:.3f}, "
+                f"error {mae1:.1f} (±1 s) / {mae05:.1f} (±0.5 s) frames; found/true {found}")
+
+    # The confidence, locate and min_gap are shared by both pickers in config.yaml: each shared setting is
+    # scored by both pickers at their own best size, then chosen by the mean of the two.
+    joint = []
+    for c, locate, gap in itertools.product(CONFIDENCES, LOCATES, MIN_GAPS):
+        best = {m: choose([summary((m, c, locate, gap, size)) for size in SIZES[m]]) for m in SIZES}
+        f1 = np.mean([b[0] for b in best.values()])
+        mae = np.mean([b[1] for b in best.values()])
+        joint.append((f1, mae, (c, locate, gap), best))
+    f1, mae, (c, locate, gap), best = choose(joint)
+    cur = cfg.scorer.confidence, cfg.peaks.locate, cfg.peaks.min_gap
+    for method in SIZES:
+        size_now = cfg.peaks.min_peak if method == "threshold" else cfg.peaks.prune
+        key_now = (method, *cur, size_now)
+        print(f"\n{method} picker")
+        if key_now in results:
+            print(f"  config.yaml now:  {line(*summary(key_now))}")
+        print(f"  chosen:           {line(*best[method])}")
+        alone = choose([summary(k) for k in results if k[0] == method])
+        print(f"  best on its own:  {line(*alone)}")
+    print(f"\nchosen defaults (config.yaml): scorer.confidence {c:g}, peaks.locate {locate}, peaks.min_gap {gap}, "
+          f"peaks.min_peak {best['threshold'][3][4]:g}, peaks.prune {best['extrema'][3][4]:g} "
+          f"(mean F1@0.5s of the two pickers {f1:.3f}, mean error at ±1 s {mae:.1f} frames)")
     return 0
+
+
+def _mae(s: dict) -> float:
+    return s["mae_frames"] if s["mae_frames"] == s["mae_frames"] else 99.0
 
 
 if __name__ == "__main__":

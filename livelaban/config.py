@@ -60,10 +60,12 @@ class ScorerConfig:
 class PeaksConfig:
     method: Literal["threshold", "extrema"] = "threshold"
     window: int = 100
-    min_peak: float = 6.0
-    prune: float = 14.0
+    min_peak: float = 2.0
+    prune: float = 8.0
     provisional: bool = True
     provisional_scale: float = 0.5
+    locate: Literal["max", "centroid"] = "centroid"
+    min_gap: int = 20
 
 
 @dataclass(frozen=True)

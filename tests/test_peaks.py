@@ -13,6 +13,7 @@ from livelaban.peaks import (
     dynamic_threshold,
     extrema_peaks,
     make_picker,
+    spaced_peaks,
     threshold_peaks,
     turning_points,
 )
@@ -306,10 +307,13 @@ def test_pickers_from_config():
     from livelaban.config import config_from_dict
     from livelaban.peaks import make_pickers
 
-    final, prov = make_pickers(config_from_dict({"peaks": {"min_peak": 20.0}}).peaks)
+    final, prov = make_pickers(config_from_dict({"peaks": {"min_peak": 20.0, "min_gap": 0}}).peaks)
     assert isinstance(final, ThresholdPicker) and (final.window, final.min_peak, final.lag) == (100, 20.0, 50)
     assert isinstance(prov, ThresholdPicker) and prov.min_peak == 10.0  # provisional_scale 0.5
-    cfg = config_from_dict({"peaks": {"method": "extrema", "prune": 30.0, "provisional": False}}).peaks
+    assert final.locate == prov.locate == "centroid"  # the default
+    final, _ = make_pickers(config_from_dict({"peaks": {"min_peak": 20.0, "min_gap": 20}}).peaks)
+    assert final.picker.min_peak == 20.0 and final.lag == 50 + 19
+    cfg = config_from_dict({"peaks": {"method": "extrema", "prune": 30.0, "provisional": False, "min_gap": 0}}).peaks
     final, prov = make_pickers(cfg)
     assert isinstance(final, ExtremaPicker) and final.prune == 30.0 and prov is None
     with pytest.raises(ConfigError, match=r"peaks.provisional_scale must be a finite number > 0.0, got 0.0"):
@@ -360,3 +364,126 @@ def test_settled_frame_is_never_undercut_by_a_later_boundary(make):
     assert all(s2 >= s1 for s1, s2 in zip(settled, settled[1:]))  # it only moves forward
     for p, at in found:  # reported at bin `at`: it was not behind the settled frame of any earlier bin
         assert all(p >= settled[f] for f in range(at))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Locating a peak at its centre of mass, and a minimum spacing between boundaries
+
+
+def test_centroid_puts_one_boundary_between_the_two_edges_of_a_hold():
+    # A hold between two strokes draws a peak at each stroke edge (frames 70 and 80 here, the left one
+    # higher): the maximum sits on the edge, the centroid between the two, near the hold's middle (75).
+    two_edges = np.round(_bump(200, 70, 30.0, 3.0) + _bump(200, 80, 26.0, 3.0), 6)
+    assert [f for f, _ in threshold_peaks(two_edges, window=40, min_peak=10.0)] == [70]
+    ((f, h),) = threshold_peaks(two_edges, window=40, min_peak=10.0, locate="centroid")
+    assert 74 <= f <= 75 and h == two_edges[70]  # the height reported stays the maximum's
+    ((f, h),) = extrema_peaks(two_edges, prune=20.0, locate="centroid")
+    assert 74 <= f <= 75 and h == two_edges[70]
+    # a flat top: the maximum is its first bin (48), the centroid its middle (53.5 of 48 .. 59, rounded up)
+    assert [f for f, _ in threshold_peaks(PLATEAU, window=40, min_peak=20.0, locate="centroid")] == [54]
+    assert [f for f, _ in extrema_peaks(PLATEAU, prune=20.0, locate="centroid")] == [54]
+    # a symmetric single peak stays where it is
+    assert [f for f, _ in extrema_peaks(SINGLE, prune=20.0, locate="centroid")] == [80]
+    assert [f for f, _ in threshold_peaks(SINGLE, window=40, min_peak=20.0, locate="centroid")] == [80]
+
+
+def test_centroid_reach_bounds_the_mass():
+    # a long ramp left of a cliff: the centroid moves left, but never more than `reach` bins
+    ramp = np.r_[np.zeros(10), np.linspace(1.0, 30.0, 120), np.zeros(10)]
+    p = 129
+    for reach in (5, 20, 60):
+        ((f, h),) = extrema_peaks(ramp, prune=29.5, locate="centroid", reach=reach)
+        assert h == 30.0 and p - reach <= f < p
+        assert _peaks(_online(ExtremaPicker(prune=29.5, locate="centroid", reach=reach), ramp)) == [(f, h)]
+
+
+@SEEDED
+@given(hist=any_hist, window=st.sampled_from([2, 5, 10, 40, 100]), min_peak=st.sampled_from([0.0, 5.0, 20.0]))
+def test_threshold_centroid_online_equals_offline(hist, window, min_peak):
+    picker = ThresholdPicker(window=window, min_peak=min_peak, locate="centroid")
+    offline = threshold_peaks(hist, window=window, min_peak=min_peak, locate="centroid")
+    at_max = threshold_peaks(hist, window=window, min_peak=min_peak)
+    first = _online(picker, hist)
+    assert _peaks(first) == offline
+    assert [h for _, h in offline] == [h for _, h in at_max]  # same peaks, heights; only the frames move
+    assert all(abs(f - g) <= window // 2 for (f, _), (g, _) in zip(offline, at_max))
+    assert all(at - f >= picker.lag + 1 for f, _, at in first if at < len(hist))
+
+
+@SEEDED
+@given(hist=any_hist, prune=st.sampled_from([0.5, 5.0, 20.0]), reach=st.sampled_from([1, 3, 50]))
+def test_extrema_centroid_online_equals_offline(hist, prune, reach):
+    picker = ExtremaPicker(prune=prune, locate="centroid", reach=reach)
+    offline = extrema_peaks(hist, prune=prune, locate="centroid", reach=reach)
+    at_max = extrema_peaks(hist, prune=prune)
+    first = _online(picker, hist)
+    assert _peaks(first) == offline
+    assert [h for _, h in offline] == [h for _, h in at_max]
+    assert all(abs(f - g) <= reach for (f, _), (g, _) in zip(offline, at_max))
+    assert picker.peaks_in(hist, first_frame=3) == [(f + 3, h) for f, h in offline]
+
+
+@SEEDED
+@given(hist=any_hist, name=st.sampled_from(["threshold", "extrema"]), locate=st.sampled_from(["max", "centroid"]),
+       min_gap=st.sampled_from([1, 5, 20, 30]))
+def test_spaced_picker_online_equals_offline(hist, name, locate, min_gap):
+    kw = {"window": 20, "min_peak": 3.0} if name == "threshold" else {"prune": 3.0}
+    spaced = make_picker(name, locate=locate, min_gap=min_gap, **kw)
+    inner = _picker(name, locate=locate, **kw)
+    assert spaced.lag == inner.lag + min_gap - 1
+    offline = spaced_peaks(_offline(name, hist, locate=locate, **kw), min_gap=min_gap)
+    got = _online(spaced, hist)
+    assert _peaks(got) == offline
+    assert all(b[0] - a[0] >= min_gap for a, b in zip(offline, offline[1:]))
+    assert spaced.peaks_in(hist) == offline
+    assert _online(spaced, hist) == got  # flush reset it: the replay is identical
+
+
+def test_spaced_peaks_keeps_the_higher_and_merges_chains():
+    peaks = [(10, 5.0), (20, 7.0), (28, 6.0), (60, 3.0), (75, 3.0), (200, 1.0)]
+    assert spaced_peaks(peaks, min_gap=20) == [(20, 7.0), (60, 3.0), (200, 1.0)]  # ties: the earlier
+    assert spaced_peaks(peaks, min_gap=0) == peaks and spaced_peaks(peaks, min_gap=10) == [
+        (10, 5.0), (20, 7.0), (60, 3.0), (75, 3.0), (200, 1.0)]
+    with pytest.raises(ConfigError, match=r"min_gap must be an int >= 0, got -1"):
+        spaced_peaks(peaks, min_gap=-1)
+    with pytest.raises(ConfigError, match=r"locate must be one of \('max', 'centroid'\), got 'mean'"):
+        ThresholdPicker(locate="mean")
+    with pytest.raises(ConfigError, match=r"reach must be an int >= 1, got 0"):
+        ExtremaPicker(reach=0)
+
+
+@pytest.mark.parametrize("make", [
+    lambda: ThresholdPicker(window=20, min_peak=3.0, locate="centroid"),
+    lambda: ExtremaPicker(prune=3.0, locate="centroid", reach=10),
+    lambda: make_picker("threshold", window=20, min_peak=3.0, locate="centroid", min_gap=20),
+    lambda: make_picker("extrema", prune=3.0, locate="centroid", min_gap=20, window=20),
+])
+def test_settled_frame_holds_with_centroid_and_spacing(make):
+    rng = np.random.default_rng(12)
+    hist = np.convolve(rng.poisson(2.0, 3000).astype(float), np.ones(9), mode="same")
+    picker = make()
+    settled, found = [], []
+    for f, v in enumerate(hist):
+        found += [(p, f) for p, _ in picker.process(f, float(v))]
+        settled.append(picker.settled)
+    found += [(p, len(hist)) for p, _ in picker.flush()]
+    assert len(found) > 20
+    assert all(s2 >= s1 for s1, s2 in zip(settled, settled[1:]))
+    for p, at in found:
+        assert all(p >= settled[f] for f in range(at))
+    assert [p for p, _ in found] == sorted(p for p, _ in found)
+
+
+def test_offline_peaks_follows_the_config():
+    from livelaban.config import config_from_dict
+    from livelaban.peaks import SpacedPicker, make_pickers, offline_peaks
+
+    cfg = config_from_dict({"peaks": {"method": "extrema", "prune": 10.0, "locate": "centroid",
+                                      "min_gap": 20}}).peaks
+    final, prov = make_pickers(cfg)
+    assert isinstance(final, SpacedPicker) and isinstance(prov, SpacedPicker)
+    assert (final.picker.prune, prov.picker.prune, final.picker.reach, final.lag) == (10.0, 5.0, 50, 20)
+    hist = TWO_CLOSE
+    assert offline_peaks(hist, cfg) == spaced_peaks(
+        extrema_peaks(hist, prune=10.0, locate="centroid"), min_gap=20)
+    assert _peaks(_online(final, hist)) == offline_peaks(hist, cfg)

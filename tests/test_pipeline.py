@@ -14,7 +14,7 @@ from livelaban.drivers.base import open_driver
 from livelaban.drivers.replay import ReplayDriver
 from livelaban.events import Boundary, Segment, Status
 from livelaban.osc import OscSink, encode
-from livelaban.peaks import threshold_peaks
+from livelaban.peaks import offline_peaks
 from livelaban.pipeline import Pipeline
 from livelaban.scorer import classify
 from livelaban.wiring import chain_factory
@@ -50,7 +50,7 @@ def test_streaming_pipeline_equals_offline_path(setup):
     assert chain.n_model_frames == len(setup["points"])  # the resampler made the offline frames, no more
     np.testing.assert_array_equal(np.asarray(chain.segmenter.trace), hist)
     cfg = setup["cfg"]
-    offline = threshold_peaks(hist, window=cfg.peaks.window, min_peak=cfg.peaks.min_peak)
+    offline = offline_peaks(hist, cfg.peaks)  # the configured picker's offline reference
     assert [(b.frame, b.strength) for b in _finals(events)] == offline
     assert len(offline) >= 3
     assert classify(np.full((1, 4, 3), 0.9), vote="hard", confidence=cfg.scorer.confidence)[0] == 1.0

@@ -8,7 +8,7 @@ from livelaban.effort import EffortModel
 from livelaban.events import Boundary, Segment
 from livelaban.features import FeatureStream
 from livelaban.histogram import histogram_offline
-from livelaban.peaks import ExtremaPicker, ThresholdPicker, extrema_peaks, threshold_peaks
+from livelaban.peaks import ExtremaPicker, ThresholdPicker, extrema_peaks, make_picker, spaced_peaks, threshold_peaks
 from livelaban.scorer import IncrementalScorer, score_offline
 from livelaban.segmenter import Segmenter
 from tinymodel import feature_rows, fitted_tiny_ensemble
@@ -122,3 +122,33 @@ def test_nan_burst_is_skipped_not_fatal(model):
     assert seg.scorer.n_skipped > 0 and seg.scorer.n_rated > 0
     with pytest.raises(ValueError, match="consecutive"):
         seg.process(700, points[0])
+
+
+@pytest.mark.parametrize("method", ["threshold", "extrema"])
+def test_centroid_and_spacing_online_equal_offline_with_provisional(model, method):
+    """The tuned picker shape (centroid location, boundaries >= 20 frames apart), final and provisional,
+    through the whole segmenter: the boundaries of the offline references, provisional ones resolved."""
+    points = _motion(900, seed=1)
+    kw = {"min_peak": 10.0} if method == "threshold" else {"prune": 10.0}
+    half = {"min_peak": 5.0} if method == "threshold" else {"prune": 5.0}
+    picker = make_picker(method, locate="centroid", min_gap=20, **kw)
+    prov = make_picker(method, locate="centroid", min_gap=20, **half)
+    seg = _segmenter(model, picker, prov)
+    assert seg.final_lag == seg.features.lag + seg.final_bin_lag + picker.picker.lag + 19
+    events = _feed(seg, points)
+    hist = np.asarray(seg.trace)
+    offline = picker.peaks_in(hist)
+    inner = (threshold_peaks(hist, window=100, min_peak=10.0, locate="centroid") if method == "threshold"
+             else extrema_peaks(hist, prune=10.0, locate="centroid"))
+    assert offline == spaced_peaks(inner, min_gap=20) and len(offline) >= 3
+    finals = [e for e in events if isinstance(e, Boundary) and e.status == "final"]
+    assert [(e.frame, e.strength) for e in finals] == offline
+    assert all(b.frame - a.frame >= 20 for a, b in zip(finals, finals[1:]))
+    for e in finals:
+        if e.decided_at < len(points) - 1:
+            assert e.decided_at - e.frame >= seg.final_lag
+    provs = [e for e in events if isinstance(e, Boundary) and e.status == "provisional"]
+    gone = {e.frame for e in events if isinstance(e, Boundary) and e.status == "retracted"}
+    assert provs
+    for pv in provs:  # each resolved: confirmed by a final boundary within match_tol, or retracted
+        assert pv.frame in gone or any(abs(f.frame - pv.frame) <= seg.match_tol for f in finals)
