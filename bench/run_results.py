@@ -126,8 +126,11 @@ def main(argv: list[str] | None = None) -> int:
     model = load_model(base)
     out = ["# Segmentation results", "",
            f"Made by `python bench/run_results.py` with {model!r} and the defaults of `config.yaml` "
-           f"(scorer confidence {base.scorer.confidence}, {base.scorer.vote} votes; threshold picker window "
-           f"{base.peaks.window}, min_peak {base.peaks.min_peak}; extrema prune {base.peaks.prune}).", "",
+           f"(scorer confidence {base.scorer.confidence}, {base.scorer.vote} votes, start votes weighing "
+           f"{base.scorer.start_weight:g}; threshold picker window {base.peaks.window}, min_peak "
+           f"{base.peaks.min_peak}; extrema prune {base.peaks.prune}; boundaries at the peak's "
+           f"{base.peaks.locate}, at least {base.peaks.min_gap} frames apart). The settings were chosen by "
+           f"`python bench/tune_segmenter.py` on simulated sessions 1-4, never on the demo (seed 0).", "",
            "Every boundary is matched at most once (`livelaban.evaluate.match`). Latency is the decision "
            "frame minus the boundary frame, as each event states it.", ""]
     if not SHARED.exists():

@@ -1,18 +1,21 @@
-"""Choose the segmentation defaults (vote confidence, peak size, pruning) on a session the demo is not.
+"""Choose the segmentation defaults on sessions the demo is not; prints them (they go into config.yaml).
 
-The tuning sessions are `generate_session(seed=1)` and `(seed=2)` (other simulated performers and other
-gestures than the shipped demo, which is seed 0); the demo stays for evaluation (`bench/run_results.py`). The model's ratings
-of every candidate segment are computed once, by the exhaustive offline search (equal to the streaming
-scorer, `tests/test_scorer.py`); each setting then only re-votes and re-picks:
+The tuning sessions are `generate_session(seed=1)` .. `(seed=4)` (other simulated performers and other gestures
+than the shipped demo, which is seed 0 and stays for evaluation, `bench/run_results.py`). The model's ratings of
+every candidate segment are computed once per session by the exhaustive offline search (equal to the streaming
+scorer, `tests/test_scorer.py`; `--cache DIR` keeps them, keyed by the model file's hash); each setting then
+only re-votes and re-picks with the offline references (equal to the online stages, `tests/test_peaks.py`):
 
-    for hard-vote confidence c:                 votes → histogram
-        threshold picker (window 100), min_peak m: boundaries → F1 at ±0.5 s, mean error of matched pairs
-        extrema picker, prune p:                ...
+    hard-vote confidence × start-vote weight:          votes → histogram
+        × locate (max, centroid) × min_gap:
+            threshold picker (window 100), min_peak:   boundaries → F1 at ±0.5 s, mean error at ±1 s
+            extrema picker, prune:                     ...
 
-The setting with the best mean F1 at ±0.5 s over the sessions (ties: the smaller mean error) is printed for
-each picker; the defaults in `config.yaml` are those numbers.
+Rule: of the settings whose mean F1 at ±0.5 s over the sessions is within 0.02 of the best, the one with the
+smallest mean boundary error of matched pairs at ±1 s (the paper's Table 5 error, goal 9.2 frames). The shared
+keys (confidence, start weight, locate, min_gap) are chosen by both pickers' mean at each one's best size.
 
-    python bench/tune_segmenter.py [--model PATH] [--seeds 1 2]
+    python bench/tune_segmenter.py [--model PATH] [--seeds 1 2 3 4] [--cache DIR]
 """
 
 from __future__ import annotations
@@ -65,9 +68,10 @@ def all_ratings(points, model, cfg):
 
 
 CONFIDENCES = (0.55, 0.6, 0.65)
+START_WEIGHTS = (1.0, 0.5, 0.25, 0.0)  # a segment's start vote, its end vote weighing 1 (the paper: 1)
 LOCATES = ("max", "centroid")
 MIN_GAPS = (0, 20, 30)  # frames; 20 = the shortest candidate segment
-SIZES = {"threshold": (2.0, 4.0, 6.0, 8.0, 10.0), "extrema": (6.0, 8.0, 10.0, 14.0, 20.0)}  # min_peak, prune
+SIZES = {"threshold": (0.5, 1.0, 2.0, 3.0, 4.0, 6.0), "extrema": (2.0, 3.0, 4.0, 6.0, 8.0, 10.0)}  # min_peak, prune
 KNOBS = {"threshold": "min_peak", "extrema": "prune"}
 F1_SLACK = 0.02  # settings within this of the best mean F1 at ±0.5 s compete on the mean error at ±1 s
 
@@ -115,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from livelaban.config import Config, replace_in
     from livelaban.evaluate import boundary_scores
-    from livelaban.histogram import histogram_offline
+    from livelaban.histogram import histogram_offline, segment_votes
     from livelaban.scorer import classify
     from livelaban.wiring import load_model
 
@@ -133,18 +137,16 @@ def main(argv: list[str] | None = None) -> int:
               f"segments; least-factor confidence quantiles 10/50/90 %: "
               f"{np.quantile(least, [0.1, 0.5, 0.9]).round(3).tolist()}")
 
-    results: dict[tuple, list] = {}  # (method, confidence, locate, min_gap, size) -> per session scores
-    for c in CONFIDENCES:
+    results: dict[tuple, list] = {}  # (method, confidence, start_weight, locate, min_gap, size) -> per session
+    for c, sw in itertools.product(CONFIDENCES, START_WEIGHTS):
         for starts, ends, ratings, n, truth in sessions:
             w = classify(ratings, vote="hard", confidence=c)
-            keep = w > 0
-            votes = list(zip(starts[keep].tolist(), w[keep].tolist())) + list(zip(ends[keep].tolist(), w[keep].tolist()))
-            hist = histogram_offline(votes, n)
+            hist = histogram_offline(segment_votes(starts, ends, w, start_weight=sw), n)
             for method, sizes in SIZES.items():
                 for size, locate, gap in itertools.product(sizes, LOCATES, MIN_GAPS):
                     pred = pick(hist, method, size, locate, gap, cfg.peaks.window)
                     t = boundary_scores(pred, truth, fps=cfg.resample.rate_hz, n_frames=n)["tolerances"]
-                    results.setdefault((method, c, locate, gap, size), []).append(
+                    results.setdefault((method, c, sw, locate, gap, size), []).append(
                         (t[0.5]["f1"], _mae(t[1.0]), _mae(t[0.5]), len(pred), len(truth)))
 
     def summary(key) -> tuple:
@@ -152,21 +154,24 @@ def main(argv: list[str] | None = None) -> int:
         return a[:, 0].mean(), a[:, 1].mean(), a[:, 2].mean(), key
 
     def line(f1, mae1, mae05, key) -> str:
-        method, c, locate, gap, size = key
+        method, c, sw, locate, gap, size = key
         found = ", ".join(f"{r[3]}/{r[4]}" for r in results[key])
-        return (f"confidence {c:g}, {KNOBS[method]} {size:g}, locate {locate}, min_gap {gap}: F1@0.5s {f1:.3f}, "
+        return (f"confidence {c:g}, start_weight {sw:g}, {KNOBS[method]} {size:g}, locate {locate}, min_gap {gap}: "
+                f"F1@0.5s {f1:.3f}, "
                 f"error {mae1:.1f} (±1 s) / {mae05:.1f} (±0.5 s) frames; found/true {found}")
 
-    # The confidence, locate and min_gap are shared by both pickers in config.yaml: each shared setting is
-    # scored by both pickers at their own best size, then chosen by the mean of the two.
+    # The confidence, start weight, locate and min_gap are shared by both pickers in config.yaml: each shared
+    # setting is scored by both pickers at their own best size, then chosen by the mean of the two. The
+    # provisional picker sees the end votes only, 1 / (1 + start_weight) of the final histogram's weight: its
+    # scale follows from the start weight.
     joint = []
-    for c, locate, gap in itertools.product(CONFIDENCES, LOCATES, MIN_GAPS):
-        best = {m: choose([summary((m, c, locate, gap, size)) for size in SIZES[m]]) for m in SIZES}
+    for shared in itertools.product(CONFIDENCES, START_WEIGHTS, LOCATES, MIN_GAPS):
+        best = {m: choose([summary((m, *shared, size)) for size in SIZES[m]]) for m in SIZES}
         f1 = np.mean([b[0] for b in best.values()])
         mae = np.mean([b[1] for b in best.values()])
-        joint.append((f1, mae, (c, locate, gap), best))
-    f1, mae, (c, locate, gap), best = choose(joint)
-    cur = cfg.scorer.confidence, cfg.peaks.locate, cfg.peaks.min_gap
+        joint.append((f1, mae, shared, best))
+    f1, mae, (c, sw, locate, gap), best = choose(joint)
+    cur = cfg.scorer.confidence, cfg.scorer.start_weight, cfg.peaks.locate, cfg.peaks.min_gap
     for method in SIZES:
         size_now = cfg.peaks.min_peak if method == "threshold" else cfg.peaks.prune
         key_now = (method, *cur, size_now)
@@ -176,8 +181,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  chosen:           {line(*best[method])}")
         alone = choose([summary(k) for k in results if k[0] == method])
         print(f"  best on its own:  {line(*alone)}")
-    print(f"\nchosen defaults (config.yaml): scorer.confidence {c:g}, peaks.locate {locate}, peaks.min_gap {gap}, "
-          f"peaks.min_peak {best['threshold'][3][4]:g}, peaks.prune {best['extrema'][3][4]:g} "
+    print(f"\nchosen defaults (config.yaml): scorer.confidence {c:g}, scorer.start_weight {sw:g}, peaks.locate "
+          f"{locate}, peaks.min_gap {gap}, peaks.min_peak {best['threshold'][3][5]:g}, peaks.prune "
+          f"{best['extrema'][3][5]:g}, peaks.provisional_scale {1 / (1 + sw):.2f} "
           f"(mean F1@0.5s of the two pickers {f1:.3f}, mean error at ±1 s {mae:.1f} frames)")
     return 0
 

@@ -54,16 +54,17 @@ class ScorerConfig:
     max_shift: int = 5
     vote: Literal["hard", "soft"] = "hard"
     confidence: float = 0.6
+    start_weight: float = 0.25
 
 
 @dataclass(frozen=True)
 class PeaksConfig:
     method: Literal["threshold", "extrema"] = "threshold"
     window: int = 100
-    min_peak: float = 2.0
-    prune: float = 8.0
+    min_peak: float = 1.0
+    prune: float = 3.0
     provisional: bool = True
-    provisional_scale: float = 0.5
+    provisional_scale: float = 0.8
     locate: Literal["max", "centroid"] = "centroid"
     min_gap: int = 20
 

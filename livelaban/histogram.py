@@ -202,3 +202,16 @@ def histogram_offline(votes: Iterable[tuple[int, float]], n_frames: int) -> np.n
             raise VoteError(f"weight must be finite and >= 0, got {weights[np.argmax(badw)]!r}")
         np.add.at(out, frames, np.rint(weights * _SCALE).astype(np.int64))
     return out / _SCALE
+
+
+def segment_votes(starts, ends, weights, *, start_weight: float = 1.0) -> list[tuple[int, float]]:
+    """The (frame, weight) votes of rated segments [starts[i], ends[i]] with vote weights `weights`: each with a
+    weight > 0 votes `start_weight` × its weight at its start and its weight at its end (`Segmenter`)."""
+    s = np.asarray(starts, dtype=np.int64).ravel()
+    e = np.asarray(ends, dtype=np.int64).ravel()
+    w = np.asarray(weights, dtype=np.float64).ravel()
+    if not s.shape == e.shape == w.shape:
+        raise VoteError(f"starts, ends and weights must have the same length, got {s.size}, {e.size}, {w.size}")
+    keep = w > 0
+    sw = float(start_weight)
+    return list(zip(s[keep].tolist(), (w[keep] * sw).tolist())) + list(zip(e[keep].tolist(), w[keep].tolist()))

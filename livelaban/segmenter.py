@@ -18,10 +18,12 @@ confirmed later.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
 
+from livelaban.errors import ConfigError
 from livelaban.events import Boundary, Segment
 from livelaban.histogram import BoundaryHistogram
 from livelaban.scorer import IncrementalScorer
@@ -39,6 +41,8 @@ class Segmenter:
         rate_hz: the model rate, to give events their time; `time_origin_s` is the time of model frame 0.
         match_tol: frames between a provisional and the final boundary that confirms it.
         performer: carried by every event.
+        start_weight: what a segment's start vote weighs, its end vote weighing 1 (the paper: 1). The
+            end-vote histogram of the provisional picker is not affected.
         effort_horizon: frames of ratings kept to report a segment's mean Effort.
         keep_trace: keep every final histogram bin in `trace` (for plots and offline checks; it grows
             with the session, so live runs leave it off).
@@ -46,9 +50,13 @@ class Segmenter:
 
     def __init__(self, *, features, scorer: IncrementalScorer, picker, provisional_picker=None,
                  rate_hz: float = 30.0, time_origin_s: float = 0.0, match_tol: int = 10,
-                 performer: str = "0", effort_horizon: int = 2048, keep_trace: bool = False) -> None:
+                 performer: str = "0", effort_horizon: int = 2048, keep_trace: bool = False,
+                 start_weight: float = 1.0) -> None:
         if rate_hz <= 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+        if not (isinstance(start_weight, (int, float)) and math.isfinite(start_weight) and start_weight >= 0):
+            raise ConfigError(f"start_weight must be a finite number >= 0, got {start_weight!r}")
+        self.start_weight = float(start_weight)
         if match_tol < 0:
             raise ValueError(f"match_tol must be >= 0 frames, got {match_tol!r}")
         self.features, self.scorer = features, scorer
@@ -99,8 +107,11 @@ class Segmenter:
         if scored.votes:
             frames = np.fromiter((v[0] for v in scored.votes), np.int64, len(scored.votes))
             weights = np.fromiter((v[1] for v in scored.votes), np.float64, len(scored.votes))
-            self.histogram.add_many(frames, weights)
             is_end = frames == scored.end
+            if self.start_weight != 1.0:
+                self.histogram.add_many(frames, np.where(is_end, weights, weights * self.start_weight))
+            else:
+                self.histogram.add_many(frames, weights)
             if self.provisional_picker is not None and is_end.any():
                 self.end_histogram.add_many(frames[is_end], weights[is_end])
         if len(scored.starts):

@@ -58,6 +58,7 @@ def build_segmenter(cfg: Config, model, *, performer: str = "0", keep_trace: boo
         rate_hz=cfg.resample.rate_hz,
         performer=performer,
         keep_trace=keep_trace,
+        start_weight=sc.start_weight,
     )
 
 

@@ -175,3 +175,15 @@ def test_pickle_mid_stream():
     for h in (a, b):
         h.add(45, 1.0)
     assert a.advance(60)[1].tolist() == b.advance(60)[1].tolist() == [0.25] * 5 + [1.25] + [0.25] * 4 + [0.0]
+
+
+def test_segment_votes_weigh_the_start():
+    from livelaban.histogram import segment_votes
+
+    votes = segment_votes([3, 5, 9], [30, 40, 50], [1.0, 0.0, 0.5], start_weight=0.25)
+    assert votes == [(3, 0.25), (9, 0.125), (30, 1.0), (50, 0.5)]  # a zero-weight segment casts nothing
+    hist = histogram_offline(votes, 60)
+    assert hist[3] == 0.25 and hist[9] == 0.125 and hist[30] == 1.0 and hist.sum() == 1.875
+    assert segment_votes([3], [30], [1.0]) == [(3, 1.0), (30, 1.0)]  # the paper: 1 at each end
+    with pytest.raises(VoteError, match=r"same length, got 2, 1, 1"):
+        segment_votes([1, 2], [30], [1.0])

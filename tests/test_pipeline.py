@@ -16,7 +16,8 @@ from livelaban.events import Boundary, Segment, Status
 from livelaban.osc import OscSink, encode
 from livelaban.peaks import offline_peaks
 from livelaban.pipeline import Pipeline
-from livelaban.scorer import classify
+from livelaban.histogram import histogram_offline, segment_votes
+from livelaban.scorer import classify, score_offline
 from livelaban.wiring import chain_factory
 from oscpeer import Dump, as_dumped, needs_oscdump
 from tinymodel import DEMO, demo_setup
@@ -46,10 +47,16 @@ def _finals(events):
 def test_streaming_pipeline_equals_offline_path(setup):
     pipe, events = _run(setup)
     (chain,) = pipe.chains.values()
-    hist = setup["hist"]
+    cfg = setup["cfg"]
+    _, ratings = score_offline(setup["rows"], setup["model"], confidence=0.0)  # the start votes weigh start_weight
+    keys = sorted(ratings)
+    w = classify(np.stack([ratings[k] for k in keys]), vote=cfg.scorer.vote, confidence=cfg.scorer.confidence)
+    starts, ends = [k[0] for k in keys], [k[1] for k in keys]
+    full = histogram_offline(segment_votes(starts, ends, w, start_weight=1.0), len(setup["rows"]))
+    np.testing.assert_array_equal(full, setup["hist"])  # the votes of the exhaustive search
+    hist = histogram_offline(segment_votes(starts, ends, w, start_weight=cfg.scorer.start_weight), len(full))
     assert chain.n_model_frames == len(setup["points"])  # the resampler made the offline frames, no more
     np.testing.assert_array_equal(np.asarray(chain.segmenter.trace), hist)
-    cfg = setup["cfg"]
     offline = offline_peaks(hist, cfg.peaks)  # the configured picker's offline reference
     assert [(b.frame, b.strength) for b in _finals(events)] == offline
     assert len(offline) >= 3

@@ -152,3 +152,33 @@ def test_centroid_and_spacing_online_equal_offline_with_provisional(model, metho
     assert provs
     for pv in provs:  # each resolved: confirmed by a final boundary within match_tol, or retracted
         assert pv.frame in gone or any(abs(f.frame - pv.frame) <= seg.match_tol for f in finals)
+
+
+def test_start_weight_online_equals_offline(model):
+    """Start votes weighted 0.25 (end votes 1): the streamed final histogram equals the offline votes with that
+    weight, the end-vote histogram of the provisional picker is unchanged, and the boundaries are the
+    offline picker's."""
+    from livelaban.errors import ConfigError
+    from livelaban.histogram import segment_votes
+    from livelaban.scorer import classify
+
+    points = _motion(700, seed=5)
+    picker = make_picker("threshold", min_peak=8.0, locate="centroid", min_gap=20)
+    scorer = IncrementalScorer(model=model, min_len=20, max_len=100, vote="hard", confidence=0.45)
+    feats = FeatureStream(select=model.feature_index, min_len=scorer.feature_min_len, max_len=scorer.feature_max_len)
+    seg = Segmenter(features=feats, scorer=scorer, picker=picker, keep_trace=True, start_weight=0.25)
+    events = _feed(seg, points)
+    n_ends = len(points) - seg.features.lag
+    rows = _offline_rows(points, seg.scorer, model.feature_index)[:n_ends]
+    _, ratings = score_offline(rows, model, min_len=20, max_len=100, confidence=0.0)
+    keys = sorted(ratings)
+    w = classify(np.stack([ratings[k] for k in keys]), vote="hard", confidence=0.45)
+    votes = segment_votes([k[0] for k in keys], [k[1] for k in keys], w, start_weight=0.25)
+    hist = histogram_offline(votes, n_ends)
+    np.testing.assert_array_equal(np.asarray(seg.trace), hist)
+    full = histogram_offline(segment_votes([k[0] for k in keys], [k[1] for k in keys], w), n_ends)
+    assert hist.sum() == 0.625 * full.sum() > 0  # (0.25 + 1) / 2 of the paper's weight
+    finals = [(e.frame, e.strength) for e in events if isinstance(e, Boundary) and e.status == "final"]
+    assert finals == picker.peaks_in(hist) and len(finals) >= 3
+    with pytest.raises(ConfigError, match=r"start_weight must be a finite number >= 0, got -1"):
+        Segmenter(features=feats, scorer=scorer, picker=picker, start_weight=-1)
