@@ -59,10 +59,12 @@ from livelaban.drivers import polhemus_protocol as ph  # noqa: E402
 from livelaban.drivers import qtm_protocol as qp  # noqa: E402
 from livelaban.drivers import vmc  # noqa: E402
 from livelaban.drivers.base import open_driver  # noqa: E402
+from livelaban.drivers.live import LiveDriver, close_sockets  # noqa: E402
 from livelaban.drivers.natnet import NatNetSession  # noqa: E402
 from livelaban.drivers.osc_in import MarkerAssembler  # noqa: E402
 from livelaban.drivers.qtm import QtmSession  # noqa: E402
 from livelaban.drivers.serial_trackers import FobSession, PolhemusSession  # noqa: E402
+from livelaban.frame import Frame  # noqa: E402
 
 NATNET_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "natnet" / "test_data"
 N_MARKERS = 50
@@ -143,6 +145,7 @@ def decode_natnet(seconds: float) -> list[Row]:
 
 def _motive(packet: bytes, defs: bytes, n_frames: int, port_q, sent_q) -> None:
     """Motive's side: hello, definitions, then 360 Hz frames to the client (unicast)."""
+    _ordinary_priority()
     server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     server.bind(("127.0.0.1", 0))
     server.settimeout(5.0)
@@ -239,6 +242,7 @@ def decode_qtm(seconds: float) -> list[Row]:
 
 def _qtm_server(n_frames: int, conn) -> None:
     """The test server in its own process: the port out, then the send times when the consumer is done."""
+    _ordinary_priority()
     import qtm_server as srv
 
     script = srv.make_script(n_frames=n_frames, n_markers=N_MARKERS, rate_hz=RATE_HZ)
@@ -317,6 +321,7 @@ def decode_trackers(seconds: float) -> list[Row]:
 
 def _liberty(path: str, seconds: float, sent_q) -> None:
     """A Liberty with 4 stations at 240 Hz on the far end of the pty; the time each frame was written."""
+    _ordinary_priority()
     from emulators import PolhemusCore
 
     core = PolhemusCore(stations=4, rate_hz=240.0)
@@ -440,6 +445,7 @@ def decode_osc(seconds: float) -> list[Row]:
 
 def _osc_sender(n_frames: int, port_q, sent_q) -> None:
     """An OSC sender of the markers form at 360 Hz, one datagram per frame, to the port it is given."""
+    _ordinary_priority()
     dgrams = [osc_markers(k, "markers") for k in range(n_frames)]
     port = port_q.get(timeout=10.0)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -467,7 +473,84 @@ def latency_osc(seconds: float) -> list[str]:
     return _latency_row("osc", "UDP markers", reads, n_frames, sent_at, counters)
 
 
+# ----------------------------------------------------------------------------------------------- floor
+
+
+class _RawUdp(LiveDriver):
+    """The live base with no decoding: each datagram's first 4 bytes are its number, its Frame has no markers.
+    What this row measures is what the machine and the hand-off cost, whatever the driver."""
+
+    scheme = "floor"
+
+    def __init__(self) -> None:
+        super().__init__(queue_size=1024, watchdog_ms=5000.0, thread_name="bench-floor")
+        self._sock: socket.socket | None = None
+        self.start()
+
+    def _open(self) -> None:
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind(("127.0.0.1", 0))
+        self._sock.setblocking(False)
+
+    def _close_source(self) -> None:
+        close_sockets(self._sock)
+        self._sock = None
+
+    def _poll(self, timeout_s: float) -> None:
+        ready, _, _ = select.select([self._sock], [], [], timeout_s)
+        while ready:
+            try:
+                dgram = self._sock.recv(65536)
+            except BlockingIOError:
+                break
+            recv_s = time.monotonic()
+            self._alive(recv_s)
+            self._deliver(Frame(int.from_bytes(dgram[:4], "little"), recv_s, recv_s, _NO_MARKERS))
+
+
+_NO_MARKERS = np.zeros((0, 3), np.float32)
+
+
+def _raw_sender(n_frames: int, port_q, sent_q) -> None:
+    """Datagrams of 900 bytes (a 50-marker frame's size) at 360 Hz, each numbered."""
+    _ordinary_priority()
+    port = port_q.get(timeout=10.0)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sent_at = {}
+    t0 = time.monotonic()
+    for k in range(n_frames):
+        _wait_until(t0 + k / RATE_HZ)
+        sent_at[k] = time.monotonic()
+        sock.sendto(k.to_bytes(4, "little") + bytes(896), ("127.0.0.1", port))
+    sent_q.put(sent_at)
+    sock.close()
+
+
+def latency_floor(seconds: float) -> list[str]:
+    n_frames = int(seconds * RATE_HZ)
+    ctx = mp.get_context("fork")
+    port_q, sent_q = ctx.Queue(), ctx.Queue()
+    peer = ctx.Process(target=_raw_sender, args=(n_frames, port_q, sent_q), daemon=True)
+    peer.start()
+    with _RawUdp() as drv:
+        port_q.put(drv._sock.getsockname()[1])
+        reads, counters = _consume(drv, n_frames, seconds + 5.0)
+    sent_at = sent_q.get(timeout=5.0)
+    peer.join(5.0)
+    return _latency_row("floor", "UDP no decode", reads, n_frames, sent_at, counters)
+
+
 # --------------------------------------------------------------------------------------------- latency
+
+
+def _ordinary_priority() -> None:
+    """A peer (the capture system, another machine in life) runs at the ordinary priority, whatever this
+    process was started with (`chrt`)."""
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
 
 
 def _wait_until(due: float) -> None:
@@ -538,6 +621,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0, help="CPU time per decode row, wall time per latency")
     parser.add_argument("--only", choices=DRIVERS, help="run one driver's rows")
+    parser.add_argument("--part", choices=("decode", "latency", "both"), default="both", help="which table to run")
     args = parser.parse_args(argv)
     chosen = [args.only] if args.only else list(DRIVERS)
     notes = []
@@ -552,15 +636,24 @@ def main(argv: list[str] | None = None) -> int:
         "trackers": lambda: latency_trackers(wall_s),
         "osc": lambda: latency_osc(wall_s),
     }
-    print(f"decode throughput, one core (CPU time, best of passes of {N_FRAMES} frames, {seconds:g} s a row)")
-    print(DECODE_HEADER)
-    for name in chosen:
-        for row in decoders[name](seconds):
-            print(_decode_line(row), flush=True)
-    print()
+    policy = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}.get(
+        os.sched_getscheduler(0), str(os.sched_getscheduler(0)))
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; CPUs {sorted(os.sched_getaffinity(0))}; "
+          f"this process {policy} priority {os.sched_getparam(0).sched_priority} (peers: SCHED_OTHER)")
+    if args.part != "latency":
+        print(f"decode throughput, one core (CPU time, best of passes of {N_FRAMES} frames, {seconds:g} s a row)")
+        print(DECODE_HEADER)
+        for name in chosen:
+            for row in decoders[name](seconds):
+                print(_decode_line(row), flush=True)
+        print()
+    if args.part == "decode":
+        return 0
     print(f"latency over loopback, {wall_s:g} s a row, microseconds (drv: socket -> read() returns; wire: the "
           "peer's send -> read() returns; work: recv -> queued, on the reader thread; wake: queued -> read() returns)")
     print(LATENCY_HEADER)
+    for line in latency_floor(wall_s):
+        print(line, flush=True)
     for name in chosen:
         for line in latencies[name]():
             print(line, flush=True)

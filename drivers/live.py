@@ -6,6 +6,10 @@ A subclass opens its source in `_open()`, waits for and handles input in `_poll(
 
 - Queue: at most `queue_size` frames wait for `read()`. When it is full the OLDEST frame is dropped and counted
   in ``counters["overflow"]``: a consumer that falls behind gets the newest data, never a growing lag.
+- Hand-off: a deque under a plain lock; a consumer blocked in `read()` waits on a lock of its own, which the
+  reader releases after leaving the deque's lock: one wake-up per frame. (A `threading.Condition` notified
+  under its lock wakes the consumer into that lock, still held by the reader: a second wake-up, and Python
+  code around both.)
 - `read(timeout_s)` returns the next frame, or None after `timeout_s` (None waits forever); after `close()` it
   raises `EndOfStream` once the queue is empty.
 - Watchdog: no sign of life for `watchdog_ms` counts one ``counters["watchdog"]`` (once per silence) and calls
@@ -59,7 +63,8 @@ class LiveDriver(Driver):
         self.last_error: str | None = None
         self._thread_name = thread_name
         self._queue: deque[Frame] = deque()
-        self._cond = threading.Condition()
+        self._mutex = threading.Lock()  # guards _queue, _waiters, _closed and the frame counters
+        self._waiters: deque[threading.Lock] = deque()  # one held lock per consumer blocked in read()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._source_open = False
@@ -111,13 +116,15 @@ class LiveDriver(Driver):
 
     def _deliver(self, frame: Frame) -> None:
         """Queue one frame for `read()`; a full queue drops its oldest frame (counted as overflow)."""
-        with self._cond:
+        with self._mutex:
             if len(self._queue) >= self.queue_size:
                 self._queue.popleft()
                 self.counters["overflow"] += 1
             self._queue.append(frame)
             self.counters["frames"] += 1
-            self._cond.notify()
+            waiter = self._waiters.popleft() if self._waiters else None
+        if waiter is not None:
+            waiter.release()
 
     @property
     def silent(self) -> bool:
@@ -186,18 +193,23 @@ class LiveDriver(Driver):
     # ----------------------------------------------------------------------------------- the consumer
 
     def read(self, timeout_s: float | None = None) -> Frame | None:
-        with self._cond:
-            if not self._queue and not self._closed:
-                if timeout_s is None:
-                    while not self._queue and not self._closed:
-                        self._cond.wait(self.poll_s)
-                else:
-                    self._cond.wait_for(lambda: self._queue or self._closed, max(0.0, timeout_s))
-            if self._queue:
-                return self._queue.popleft()
-            if self._closed:
-                raise EndOfStream(f"{self.scheme}: the driver is closed")
-            return None
+        deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
+        while True:
+            with self._mutex:
+                if self._queue:
+                    return self._queue.popleft()
+                if self._closed:
+                    raise EndOfStream(f"{self.scheme}: the driver is closed")
+                left = self.poll_s if deadline is None else deadline - time.monotonic()
+                if left <= 0.0:
+                    return None
+                waiter = threading.Lock()
+                waiter.acquire()
+                self._waiters.append(waiter)
+            if not waiter.acquire(timeout=left):
+                with self._mutex:
+                    if waiter in self._waiters:  # not released: no frame came (else the loop finds it)
+                        self._waiters.remove(waiter)
 
     def close(self) -> None:
         if self._closed:
@@ -207,9 +219,11 @@ class LiveDriver(Driver):
             self._thread.join(timeout=5.0)
         self._close_source()
         self._source_open = False
-        with self._cond:
+        with self._mutex:
             self._closed = True
-            self._cond.notify_all()
+            waiters, self._waiters = list(self._waiters), deque()
+        for waiter in waiters:
+            waiter.release()
 
 
 def close_sockets(*sockets: socket.socket | None) -> None:

@@ -1,7 +1,13 @@
+import threading
+import time
+
+import numpy as np
 import pytest
 
 from livelaban.drivers.base import Driver, Option, parse_url
-from livelaban.errors import DriverError
+from livelaban.drivers.live import LiveDriver
+from livelaban.errors import DriverError, EndOfStream
+from livelaban.frame import Frame
 
 
 def test_parse_url_forms():
@@ -152,3 +158,78 @@ def test_check_options_parses_the_text_of_direct_values_and_keeps_none():
     assert _Checked.check_options({"queue": "9", "rate": 2}) == {"queue": 9, "rate": 2.0}
     with pytest.raises(DriverError, match=r"checked: option queue=2\.5: invalid literal"):  # shows the value given
         _Checked.check_options({"queue": 2.5})
+
+
+# ------------------------------------------------------------------------------------- the live hand-off
+
+
+class _Fed(LiveDriver):
+    """A live driver fed by the test through `_deliver` (its source is nothing: `_poll` only waits)."""
+
+    scheme = "fed"
+
+    def __init__(self, queue_size: int) -> None:
+        super().__init__(queue_size=queue_size, watchdog_ms=60_000.0)
+        self.start()
+
+    def _open(self) -> None:
+        pass
+
+    def _poll(self, timeout_s: float) -> None:
+        self._stop.wait(timeout_s)
+
+    def _close_source(self) -> None:
+        pass
+
+
+def _frame(k: int) -> Frame:
+    return Frame(k, k / 360.0, time.monotonic(), np.zeros((1, 3), np.float32))
+
+
+def test_live_hand_off_loses_nothing_but_the_counted_oldest():
+    """A producer thread racing a consumer through a queue of 8: every frame read or counted as overflow, in
+    order, none twice; a consumer blocked in `read()` is woken by the frame, not by its timeout."""
+    drv = _Fed(queue_size=8)
+    n = 5000
+
+    def produce():
+        for k in range(n):
+            drv._deliver(_frame(k))
+            if k % 64 == 0:
+                time.sleep(0.0005)  # let the queue run empty now and then: the consumer then blocks
+
+    producer = threading.Thread(target=produce)
+    producer.start()
+    got = []
+    while len(got) + drv.counters["overflow"] < n:
+        frame = drv.read(2.0)
+        assert frame is not None, "a frame in the queue must wake the consumer"
+        got.append(frame.index)
+    producer.join()
+    assert got == sorted(set(got)) and len(got) + drv.counters["overflow"] == n == drv.counters["frames"]
+    assert got[-1] == n - 1 and drv.counters["overflow"] > 0  # the newest kept; some dropped, oldest first
+    t0 = time.monotonic()
+    assert drv.read(0.05) is None and 0.04 < time.monotonic() - t0 < 1.0  # nothing: None on time
+    blocked = []
+    reader = threading.Thread(target=lambda: blocked.append(drv.read(30.0)))
+    reader.start()
+    time.sleep(0.05)
+    t0 = time.monotonic()
+    drv._deliver(_frame(n))
+    reader.join(5.0)
+    assert blocked[0].index == n and time.monotonic() - t0 < 1.0
+    closed = []
+
+    def read_until_closed():
+        try:
+            drv.read(30.0)
+        except EndOfStream as exc:
+            closed.append(exc)
+
+    reader = threading.Thread(target=read_until_closed)
+    reader.start()
+    time.sleep(0.05)
+    drv.close()
+    reader.join(5.0)
+    assert closed and not reader.is_alive()  # close() wakes a blocked read(), which ends the stream
+    drv.close()
