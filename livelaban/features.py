@@ -381,23 +381,27 @@ class FeatureStream:
         # at i = j frames after the start; `_w_half` keeps only j >= L - L//2 (the center's half at that end).
         self._w = np.where(j <= lf, (lf - j) / lf, 0.0)
         self._w_half = np.where(j >= lf - half[:, None], self._w, 0.0)
-        self._j = np.arange(1, n_win)
+        # The same weights as [j, L, 1] for the brute-force maxima (a max over the first axis is whole-row
+        # operations); for the distance from the start with L descending, the order of the start slots.
+        self._w_t, self._w_half_t = (np.ascontiguousarray(w.T)[:, :, None] for w in (self._w, self._w_half))
+        self._w_t_desc, self._w_half_t_desc = (
+            np.ascontiguousarray(w[::-1].T)[:, :, None] for w in (self._w, self._w_half)
+        )
         # Index tables by r = e % n_win (the ring slot of the newest frame e), so that no index is computed
         # per frame. Per-start tables are [frame slot, start slot]: frame e updates the contiguous row r.
         r = np.arange(n_win)[:, None]
         self._jrot = ((r - np.arange(n_win)[None, :]) % n_win).astype(np.float64)[:, :, None]  # e - start
         self._i_back = (r - lengths) % n_win  # start slots of [e - L, e]
         self._i_mid = ((r - lengths + half) % n_win) * n_win + (r - lengths) % n_win  # at frame e - L + L//2
-        self._i_upd = (r - self._j) % n_win  # start slots of e - 1 .. e - max_len
         self._i_rot = (r - np.arange(n_win)[None, :]) % n_win
+        # d(s, s + i) in a flat [i, start slot, point] table whose start axis holds each start twice (slots
+        # s % n_win and s % n_win + n_win), so that the starts e - max_len .. e - min_len are one slice.
+        jj = np.arange(n_win)
+        slot = (r - jj) % n_win
+        self._i_d2 = np.concatenate((jj * 2 * n_win + slot, jj * 2 * n_win + slot + n_win), axis=1)
+        self._jj2 = np.concatenate((jj, jj))
         rc = np.arange(n_win + 1)[:, None]  # the prefix sums' ring has n_win + 1 rows
         self._i_cl, self._i_ch = (rc - lengths - 1) % (n_win + 1), (rc - half - 1) % (n_win + 1)
-        n_levels = int(np.log2(n_win)) + 1
-        level = np.floor(np.log2(lengths + 1)).astype(np.int64)
-        self._st_q = [(q, 2**q, 2 ** (q - 1)) for q in range(1, n_levels)]
-        self._i_st1 = level * n_win + (r - lengths) % n_win  # sparse-table rows covering [e - L, e]
-        self._i_st2 = level * n_win + (r - 2**level + 1) % n_win
-        self._n_levels = n_levels
         self._layout()
         self.reset()
 
@@ -451,7 +455,7 @@ class FeatureStream:
         self._nhp, self._nhn = hp.size, hn.size
         # Distances from the start: per-start running [sum d, sum i d, sum z d, max d, max i d, max z d].
         ps = np.unique(col[kind == ST])
-        self._ns = ns = ps.size
+        self._ns = ps.size
         self._o_h = alloc(hp, (S, BACK, 1))
         alloc(hn, (S, BACK, 2))
         self._o_ts = alloc(ps, (ST, EVEN, 0))
@@ -462,7 +466,7 @@ class FeatureStream:
         alloc(ps, (ST, ZCB, 1))
         self._o_c = alloc(cm, (S, CENTER, 1))
         alloc(cn, (S, CENTER, 2))
-        # Range extrema of x and z x (sparse table): [x over em | z x over zm | x over en | z x over zn].
+        # Even and zc_boundary extrema: per-start running extrema [x over em | z x over zm | x over en | z x over zn].
         em, zm, en, zn = (need(S, m, st) for st in (1, 2) for m in (EVEN, ZCB))
         self._nsp_max, self._nsp = em.size + zm.size, em.size + zm.size + en.size + zn.size
         self._o_sp = alloc(em, (S, EVEN, 1))
@@ -486,7 +490,7 @@ class FeatureStream:
         self._o_sc = alloc(pb[self._pb_c], (ST, CENTER, 1))
         # Distances from the end: cumulative sums and maxima of [d, k d, z d] over the window (all rows).
         pe = np.unique(col[kind == EN])
-        self._ne = ne = pe.size
+        self._ne = pe.size
         self._o_ec = alloc(pe, (EN, EVEN, 0))
         alloc(pe)
         alloc(pe, (EN, ZCB, 0))
@@ -499,7 +503,6 @@ class FeatureStream:
         pbk, pcc = need(EN, BACK, 1), need(EN, CENTER, 1)
         self._o_eb = alloc(pbk, (EN, BACK, 1))
         self._o_eb2 = alloc(pcc, (EN, CENTER, 1))
-        self._width = width
         # The points the distances need, and where the start, brute-force and end points sit among them.
         pts = np.union1d(ps, pe).astype(np.int64)
         self._pts = pts
@@ -518,6 +521,13 @@ class FeatureStream:
         for f in range(self.plan.n_sel):
             off, cols = slots[(int(kind[f]), int(mask[f]), int(stat[f]))]
             self._perm[f] = off + int(np.nonzero(cols == col[f])[0][0])
+        # Means under zc_boundary divide by a per-frame count: their sums are copied to a slot of their own,
+        # divided there, and the scale stays 1.
+        zc_mean = np.nonzero((t[:, 3] == MEAN) & (mask == ZCB))[0]
+        self._zc_src = self._perm[zc_mean].copy()
+        self._o_zm = alloc(zc_mean)
+        self._perm[zc_mean] = self._o_zm + np.arange(zc_mean.size)
+        self._width = width
         lengths = self._lengths.astype(np.float64)
         lf = self._lf
         wsum = np.stack([(lengths + 1) / 2, (lengths + 1) / 2, _center_sum(lengths), lengths + 1], axis=1)
@@ -532,7 +542,6 @@ class FeatureStream:
             self._scale[:, on] = factor / lf
         on = ((kind == ST) & (mask == BACK) & (stat == 1)) | ((kind == EN) & (mask == FRONT) & (stat == 1))
         self._scale[:, on] = 1.0 / lf
-        self._zc_mean = np.nonzero(is_mean & (mask == ZCB))[0]
 
     def reset(self) -> None:
         """Forget all history (a fresh stream)."""
@@ -547,23 +556,24 @@ class FeatureStream:
         # Per-start tables [frame slot, start slot, ...] of start s at frame f: [max, min] over i' <= f - s of
         # i' x(s + i') for the back and center columns, then the distance-from-start sums and maxima.
         self._ha = np.zeros((n_win, n_win, self._nhp + self._nhn + 6 * self._ns))
-        # [level, tau % n_win]: extrema over frames tau .. tau + 2**level - 1, in the sparse-table layout.
-        self._st = np.zeros((self._n_levels, n_win, self._nsp))
+        # Per start slot: [max, min] of x and z x over frames s..e (the even and zc_boundary extrema).
+        self._rx = np.zeros((n_win, self._nsp))
         # Running prefix sums [C0 | C1 | Cz], row t % (max_len + 2) for frame t; read by gathers, never as a window,
         # and shifted in place by `_rebase`: a plain array, not a `RingBuffer`.
         self._cring = np.zeros((n_win + 1, self._nu + self._nf + self._nz))
         self._base = 0
-        self._d2 = np.zeros((n_win, self._pb_i.size, n_win))  # d(s, s + i) for the brute-force points
+        self._d2 = np.zeros((n_win * 2 * n_win, self._pb_i.size))  # d(s, s + i) for the brute-force points
         # The per-frame block and scratch, filled in place (temporaries this size would be mapped and faulted
         # in afresh on every frame).
         nh = self._ha.shape[2]
         shapes = {
             "big": (n_win, self._width), "frame": (self._frame_cols.size,), "kx": (n_win, self._ngp + self._ngn),
             "new": (n_win, self._nhp + self._nhn), "mid": (n_l, nh), "gmid": (n_l, self._ngp + self._ngn),
-            "r1": (n_l, self._nsp), "r2": (n_l, self._nsp), "dh": (n_l, self._nu + self._nf + self._nz),
+            "dh": (n_l, self._nu + self._nf + self._nz),
             "k1": (n_l, self._nf), "k1h": (n_l, self._nf), "tmp": (n_l, self._nf), "v3": (n_win, 3 * self._ns),
-            "dg": (n_l, self._pb_i.size, n_win), "ys": (n_l, self._pb_i.size, n_win), "dkz": (n_win, 3 * self._ne),
-            "ye": (n_l, self._pbk_i.size + self._pcc_i.size, n_win), "sel": (n_l, self.plan.n_sel), "zs": (n_l,),
+            "ys": (n_win, n_l, self._pb_i.size), "dkz": (n_win, 3 * self._ne),
+            "ye": (n_win, n_l, self._pbk_i.size + self._pcc_i.size), "sel": (n_l, self.plan.n_sel), "zs": (n_l,),
+            "zc": (n_l, self._zc_src.size),
             "ts": (n_l, self._ns), "te": (n_l, self._ne),
         }  # fmt: skip
         self._buf = {k: np.zeros(v) for k, v in shapes.items()}
@@ -635,13 +645,16 @@ class FeatureStream:
             if ns:
                 self._start_block(e, d, blk, mid[:, nhs:])
         if self._nsp:
-            self._sparse_table(e, fr[self._f_sp], z0, blk)
+            self._running_extrema(r, fr[self._f_sp], z0, blk)
         if self._ne:
             self._end_block(d, z, big, blk)
+        if self._zc_src.size:
+            zs = np.cumsum(z)[self._lengths]  # frames of the segment in the zc_boundary mask
+            inv = np.divide(1.0, zs, out=buf["zs"], where=zs > 0)
+            inv[zs == 0] = 0.0  # the mean of an empty mask is 0
+            zsum = np.take(blk, self._zc_src, axis=1, out=buf["zc"])
+            np.multiply(zsum, inv[:, None], out=blk[:, self._o_zm :])
         res = np.take(blk, self._perm, axis=1, out=buf["sel"], mode="wrap")
-        if self._zc_mean.size:
-            zs = np.cumsum(z)[self._lengths]
-            self._scale[:, self._zc_mean] = np.divide(1.0, zs, out=np.zeros_like(zs), where=zs > 0)[:, None]
         out = np.empty(res.shape, dtype=np.float32)
         np.multiply(res, self._scale, out=out)
         first_bad = e - self._last_bad - self.min_len  # rows L >= e - last_bad hold a NaN row
@@ -704,25 +717,15 @@ class FeatureStream:
         cr -= cr[(e - 1) % n_c].copy()
         self._base = new_base
 
-    def _sparse_table(self, e, vals, z0, blk) -> None:
-        """Even and zc_boundary extrema: a sparse table of range extrema of x and z x (2 lookups per segment)."""
-        n_win = self.max_len + 1
-        r = e % n_win
-        st = self._st
+    def _running_extrema(self, r, vals, z0, blk) -> None:
+        """Even and zc_boundary extrema: per start, the running max and min of x and z x over frames s..e."""
         nmax, nsp = self._nsp_max, self._nsp
-        st[0, r] = vals
-        st[0, r, self._sp_z] *= z0
-        for q, span, hspan in self._st_q:
-            a, b = st[q - 1, (e - span + 1) % n_win], st[q - 1, (e - hspan + 1) % n_win]
-            row = st[q, (e - span + 1) % n_win]
-            np.maximum(a[:nmax], b[:nmax], out=row[:nmax])
-            np.minimum(a[nmax:], b[nmax:], out=row[nmax:])
-        st2 = st.reshape(self._n_levels * n_win, -1)
-        r1 = np.take(st2, self._i_st1[r], axis=0, out=self._buf["r1"])
-        r2 = np.take(st2, self._i_st2[r], axis=0, out=self._buf["r2"])
-        o = self._o_sp
-        np.maximum(r1[:, :nmax], r2[:, :nmax], out=blk[:, o : o + nmax])
-        np.minimum(r1[:, nmax:], r2[:, nmax:], out=blk[:, o + nmax : o + nsp])
+        vals[self._sp_z] *= z0
+        rx = self._rx
+        np.maximum(rx[:, :nmax], vals[:nmax], out=rx[:, :nmax])
+        np.minimum(rx[:, nmax:], vals[nmax:], out=rx[:, nmax:])
+        rx[r] = vals  # the start e itself
+        np.take(rx, self._i_back[r], axis=0, out=blk[:, self._o_sp : self._o_sp + nsp])
 
     def _start_block(self, e, d, blk, mid) -> None:
         """Distances from the start: sums from the per-start table, front and center maxima brute force."""
@@ -745,17 +748,18 @@ class FeatureStream:
         nb = self._pb_i.size
         if not nb:
             return
-        self._d2[self._i_upd[r], :, self._j] = d[1:, self._pb_i]
-        self._d2[r, :, 0] = 0.0
-        dg = np.take(self._d2, self._i_back[r], axis=0, out=self._buf["dg"])  # [n_lengths, nb, n_win]: d(s, s + i)
+        self._d2[self._i_d2[r]] = d[:, self._pb_i][self._jj2]  # d(e - i, e), i = 0..max_len (d[0] = 0)
+        a = (e - self.max_len) % n_win
+        dg = self._d2.reshape(n_win, 2 * n_win, nb)[:, a : a + self._lengths.size]  # [i, L descending, point]
         y = self._buf["ys"]
         f, c = self._pb_f, self._pb_c
         if f.stop > f.start:
-            np.multiply(self._w[:, None, :], dg[:, f], out=y[:, f]).max(axis=2, out=blk[:, self._o_sf : self._o_sf + f.stop])
+            yf = np.multiply(self._w_t_desc, dg[:, :, f], out=y[:, :, f])
+            yf.max(axis=0, out=blk[::-1, self._o_sf : self._o_sf + f.stop])
         if c.stop > c.start:
-            second = 2.0 * np.multiply(self._w_half[:, None, :], dg[:, c], out=y[:, c]).max(axis=2)
+            second = 2.0 * np.multiply(self._w_half_t_desc, dg[:, :, c], out=y[:, :, c]).max(axis=0)
             o, n = self._o_sc, c.stop - c.start
-            np.maximum(self._two_inv * mbh[:, self._pc_s], second, out=blk[:, o : o + n])
+            np.maximum(self._two_inv * mbh[:, self._pc_s], second[::-1], out=blk[:, o : o + n])
 
     def _end_block(self, d, z, big, blk) -> None:
         """Distances from the end: cumulative sums and maxima over the window, back and center maxima brute force."""
@@ -783,11 +787,11 @@ class FeatureStream:
         if not nb + nc:
             return
         y = self._buf["ye"]
-        if nb:
-            dt = d[:, self._pbk_i].T[None]  # [1, nb, n_win]
-            np.multiply(self._w[:, None, :], dt, out=y[:, :nb]).max(axis=2, out=blk[:, self._o_eb : self._o_eb + nb])
+        if nb:  # [k, L, point]
+            y = np.multiply(self._w_t, d[:, None, self._pbk_i], out=y[:, :, :nb])
+            y.max(axis=0, out=blk[:, self._o_eb : self._o_eb + nb])
         if nc:
-            dt = d[:, self._pcc_i].T[None]
-            first = 2.0 * np.multiply(self._w_half[:, None, :], dt, out=y[:, nb:]).max(axis=2)
+            y = np.multiply(self._w_half_t, d[:, None, self._pcc_i], out=self._buf["ye"][:, :, nb:])
+            first = 2.0 * y.max(axis=0)
             gmh = gmax[self._half, ne : 2 * ne]
             np.maximum(self._two_inv * gmh[:, self._pcc_e], first, out=blk[:, self._o_eb2 : self._o_eb2 + nc])
