@@ -319,17 +319,18 @@ def decode_trackers(seconds: float) -> list[Row]:
     return rows
 
 
-def _liberty(path: str, seconds: float, sent_q) -> None:
+def _liberty(path: str, seconds: float, sent_q, opened) -> None:
     """A Liberty with 4 stations at 240 Hz on the far end of the pty; the time each frame was written."""
     _ordinary_priority()
     from emulators import PolhemusCore
 
     core = PolhemusCore(stations=4, rate_hz=240.0)
     fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    opened.set()
     sent_at: dict[int, float] = {}
-    end = None
+    end, give_up = None, time.monotonic() + seconds + 30.0  # the driver never came: stop anyway
     try:
-        while end is None or time.monotonic() < end:
+        while time.monotonic() < (give_up if end is None else end):
             ready, _, _ = select.select([fd], [], [], 0.0005)
             if ready:
                 try:
@@ -360,13 +361,14 @@ def latency_trackers(seconds: float) -> list[str]:
 
     pair = PtyPair()
     ctx = mp.get_context("spawn")
-    sent_q = ctx.Queue()
-    peer = ctx.Process(target=_liberty, args=(pair.device_path, seconds, sent_q))
+    sent_q, opened = ctx.Queue(), ctx.Event()
+    peer = ctx.Process(target=_liberty, args=(pair.device_path, seconds, sent_q, opened), daemon=True)
     peer.start()
-    time.sleep(0.5)  # let the child import and open its end
+    opened.wait(30.0)  # the child imported and opened its end (a spawn takes seconds on a loaded machine)
     n_frames = int(seconds * 240.0)
     try:
-        url = f"serial://{pair.driver_path}?device=polhemus&birds=4&settle_ms=20&watchdog_ms=5000&queue=1024"
+        url = (f"serial://{pair.driver_path}?device=polhemus&birds=4&settle_ms=20&watchdog_ms=5000&queue=1024"
+               "&init_ms=3000")  # the emulator answers late on a loaded machine
         with open_driver(url) as drv:
             reads, counters = _consume(drv, n_frames, seconds + 5.0)
         sent_at = sent_q.get(timeout=seconds + 10)
