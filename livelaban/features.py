@@ -381,12 +381,10 @@ class FeatureStream:
         # at i = j frames after the start; `_w_half` keeps only j >= L - L//2 (the center's half at that end).
         self._w = np.where(j <= lf, (lf - j) / lf, 0.0)
         self._w_half = np.where(j >= lf - half[:, None], self._w, 0.0)
-        # The same weights as [j, L, 1] for the brute-force maxima (a max over the first axis is whole-row
-        # operations); for the distance from the start with L descending, the order of the start slots.
-        self._w_t, self._w_half_t = (np.ascontiguousarray(w.T)[:, :, None] for w in (self._w, self._w_half))
-        self._w_t_desc, self._w_half_t_desc = (
-            np.ascontiguousarray(w[::-1].T)[:, :, None] for w in (self._w, self._w_half)
-        )
+        # The same weights as [j, L] for the brute-force maxima (with L the contiguous axis, a max over j is
+        # whole-row operations); for the distance from the start with L descending, the order of the start slots.
+        self._w_t, self._w_half_t = (np.ascontiguousarray(w.T) for w in (self._w, self._w_half))
+        self._w_t_desc, self._w_half_t_desc = (np.ascontiguousarray(w[::-1].T) for w in (self._w, self._w_half))
         # Index tables by r = e % n_win (the ring slot of the newest frame e), so that no index is computed
         # per frame. Per-start tables are [frame slot, start slot]: frame e updates the contiguous row r.
         r = np.arange(n_win)[:, None]
@@ -394,7 +392,7 @@ class FeatureStream:
         self._i_back = (r - lengths) % n_win  # start slots of [e - L, e]
         self._i_mid = ((r - lengths + half) % n_win) * n_win + (r - lengths) % n_win  # at frame e - L + L//2
         self._i_rot = (r - np.arange(n_win)[None, :]) % n_win
-        # d(s, s + i) in a flat [i, start slot, point] table whose start axis holds each start twice (slots
+        # d(s, s + i) in a [point, i, start slot] table whose start axis holds each start twice (slots
         # s % n_win and s % n_win + n_win), so that the starts e - max_len .. e - min_len are one slice.
         jj = np.arange(n_win)
         slot = (r - jj) % n_win
@@ -562,7 +560,7 @@ class FeatureStream:
         # and shifted in place by `_rebase`: a plain array, not a `RingBuffer`.
         self._cring = np.zeros((n_win + 1, self._nu + self._nf + self._nz))
         self._base = 0
-        self._d2 = np.zeros((n_win * 2 * n_win, self._pb_i.size))  # d(s, s + i) for the brute-force points
+        self._d2 = np.zeros((self._pb_i.size, n_win * 2 * n_win))  # d(s, s + i) for the brute-force points
         # The per-frame block and scratch, filled in place (temporaries this size would be mapped and faulted
         # in afresh on every frame).
         nh = self._ha.shape[2]
@@ -571,8 +569,8 @@ class FeatureStream:
             "new": (n_win, self._nhp + self._nhn), "mid": (n_l, nh), "gmid": (n_l, self._ngp + self._ngn),
             "dh": (n_l, self._nu + self._nf + self._nz),
             "k1": (n_l, self._nf), "k1h": (n_l, self._nf), "tmp": (n_l, self._nf), "v3": (n_win, 3 * self._ns),
-            "ys": (n_win, n_l, self._pb_i.size), "dkz": (n_win, 3 * self._ne),
-            "ye": (n_win, n_l, self._pbk_i.size + self._pcc_i.size), "sel": (n_l, self.plan.n_sel), "zs": (n_l,),
+            "ys": (self._pb_i.size, n_win, n_l), "dkz": (n_win, 3 * self._ne),
+            "ye": (self._pbk_i.size + self._pcc_i.size, n_win, n_l), "sel": (n_l, self.plan.n_sel), "zs": (n_l,),
             "zc": (n_l, self._zc_src.size),
             "ts": (n_l, self._ns), "te": (n_l, self._ne),
         }  # fmt: skip
@@ -748,18 +746,18 @@ class FeatureStream:
         nb = self._pb_i.size
         if not nb:
             return
-        self._d2[self._i_d2[r]] = d[:, self._pb_i][self._jj2]  # d(e - i, e), i = 0..max_len (d[0] = 0)
+        self._d2[:, self._i_d2[r]] = d[self._jj2][:, self._pb_i].T  # d(e - i, e), i = 0..max_len (d[0] = 0)
         a = (e - self.max_len) % n_win
-        dg = self._d2.reshape(n_win, 2 * n_win, nb)[:, a : a + self._lengths.size]  # [i, L descending, point]
+        dg = self._d2.reshape(nb, n_win, 2 * n_win)[:, :, a : a + self._lengths.size]  # [point, i, L descending]
         y = self._buf["ys"]
         f, c = self._pb_f, self._pb_c
         if f.stop > f.start:
-            yf = np.multiply(self._w_t_desc, dg[:, :, f], out=y[:, :, f])
-            yf.max(axis=0, out=blk[::-1, self._o_sf : self._o_sf + f.stop])
+            yf = np.multiply(self._w_t_desc, dg[f], out=y[f])
+            yf.max(axis=1, out=blk[::-1, self._o_sf : self._o_sf + f.stop].T)
         if c.stop > c.start:
-            second = 2.0 * np.multiply(self._w_half_t_desc, dg[:, :, c], out=y[:, :, c]).max(axis=0)
+            second = 2.0 * np.multiply(self._w_half_t_desc, dg[c], out=y[c]).max(axis=1)  # [point, L descending]
             o, n = self._o_sc, c.stop - c.start
-            np.maximum(self._two_inv * mbh[:, self._pc_s], second[::-1], out=blk[:, o : o + n])
+            np.maximum(self._two_inv * mbh[:, self._pc_s], second.T[::-1], out=blk[:, o : o + n])
 
     def _end_block(self, d, z, big, blk) -> None:
         """Distances from the end: cumulative sums and maxima over the window, back and center maxima brute force."""
@@ -787,11 +785,11 @@ class FeatureStream:
         if not nb + nc:
             return
         y = self._buf["ye"]
-        if nb:  # [k, L, point]
-            y = np.multiply(self._w_t, d[:, None, self._pbk_i], out=y[:, :, :nb])
-            y.max(axis=0, out=blk[:, self._o_eb : self._o_eb + nb])
+        if nb:  # [point, k, L]
+            y = np.multiply(self._w_t, d[:, self._pbk_i].T[:, :, None], out=y[:nb])
+            y.max(axis=1, out=blk[:, self._o_eb : self._o_eb + nb].T)
         if nc:
-            y = np.multiply(self._w_half_t, d[:, None, self._pcc_i], out=self._buf["ye"][:, :, nb:])
-            first = 2.0 * y.max(axis=0)
+            y = np.multiply(self._w_half_t, d[:, self._pcc_i].T[:, :, None], out=self._buf["ye"][nb:])
+            first = 2.0 * y.max(axis=1).T
             gmh = gmax[self._half, ne : 2 * ne]
             np.maximum(self._two_inv * gmh[:, self._pcc_e], first, out=blk[:, self._o_eb2 : self._o_eb2 + nc])
