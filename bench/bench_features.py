@@ -1,8 +1,9 @@
 """Per-frame time of FeatureStream.process (kinematics + all 101 segment lengths) on one core.
 
 Run: python bench/bench_features.py [--frames 600] [--n-select 300] [--seed 0]
-Prints the median and 95th percentile per frame for the selected set and for all features (wall and CPU
-time), plus the batch path's time per segment.
+Prints the median and 95th percentile per frame (wall and CPU time) for the shipped model's own selection
+(`EffortModel.load().feature_index`, what the live loop computes), for a random selection and for all
+features, plus the batch path's time per segment.
 """
 
 from __future__ import annotations
@@ -49,11 +50,16 @@ def main() -> None:
     args = ap.parse_args()
     points = motion(args.frames, args.seed)
     sel = np.sort(np.random.default_rng(args.seed).choice(F.N_FEATURES, args.n_select, replace=False))
+    from livelaban.effort import EffortModel
+
+    shipped = EffortModel.load().feature_index
     time_stream(points[:300], None)  # warm-up: the first stream of a process pays for growing the heap
-    for label, select in ((f"{args.n_select} selected", sel), (f"all {F.N_FEATURES}", None)):
+    runs = ((f"shipped {shipped.size}", shipped), (f"{args.n_select} random", sel), (f"all {F.N_FEATURES}", None))
+    for label, select in runs:
         wall, cpu = time_stream(points, select)
-        print(f"FeatureStream.process, {label:>14} features, 101 segments: wall median {np.median(wall):.3f} ms "
-              f"(p95 {np.percentile(wall, 95):.3f}), CPU median {np.median(cpu):.3f} ms per frame")
+        print(f"FeatureStream.process, {label:>12} features, 101 segments: wall median {np.median(wall):.3f} ms "
+              f"(p95 {np.percentile(wall, 95):.3f}), CPU median {np.median(cpu):.3f} ms "
+              f"(p95 {np.percentile(cpu, 95):.3f}) per frame")
     ends = np.repeat(np.arange(120, args.frames - 7), 11)
     starts = ends - np.tile(np.arange(10, 111, 10), len(ends) // 11)
     c0 = time.process_time()
