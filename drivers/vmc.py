@@ -384,7 +384,9 @@ class VmcAssembler(OscAssembler):
     """
 
     max_layouts = 16  # datagram layouts remembered (a sender uses a few; garbage must not grow memory)
-    learn_pause = 64  # datagrams taken by the general path before learning again after a layout failed to repeat
+    layouts_per_size = 4  # of them, of one datagram size (two bundles of different bones may be the same size)
+    max_misses = 16  # datagrams in a row that no layout read, before learning pauses
+    learn_pause = 64  # datagrams the general path takes without learning, after those misses
 
     def __init__(self, *, performer: str = "0", source: str = "vmc", fast: bool = True) -> None:
         if not isinstance(performer, str) or not performer:
@@ -412,8 +414,8 @@ class VmcAssembler(OscAssembler):
         self._last_t: float | None = None
         self._anchor: tuple[float, float] | None = None  # the last T and when it was received
         self._index = 0
-        self._layouts: dict[int, tuple[PacketLayout, _Plan | None]] = {}  # datagram size → layout, its plan
-        self._learn_wait = 0
+        self._layouts: dict[int, list[tuple[PacketLayout, _Plan | None]]] = {}  # size → (layout, its plan)s
+        self._learn_wait = self._misses = 0
         self.layout_hits = 0  # datagrams read by a layout (not a counter of the stream: a measure of the fast path)
 
     def drop_partial(self) -> None:
@@ -425,17 +427,20 @@ class VmcAssembler(OscAssembler):
         """Handle one datagram received at `recv_s`; a malformed one is counted and yields nothing."""
         if not self.fast:
             return self._general(dgram, recv_s)
-        entry = self._layouts.get(len(dgram))
-        if entry is not None:
-            floats = entry[0].floats(dgram)
+        same_size = self._layouts.get(len(dgram), ())
+        for layout, plan in same_size:
+            floats = layout.floats(dgram)
             if floats is not None:
-                if entry[1] is not None:
-                    out = self._fast(entry[1], floats, recv_s)
+                if plan is not None:
+                    out = self._fast(plan, floats, recv_s)
                     if out is not None:
                         self.layout_hits += 1
+                        self._misses = 0
                         return out
                 return self._general(dgram, recv_s)
-            self._learn_wait = self.learn_pause  # the layout did not repeat: learn again later, not every time
+        self._misses += 1
+        if self._misses > self.max_misses:  # the layouts learned do not repeat: learn later, not every time
+            self._learn_wait, self._misses = self.learn_pause, 0
         malformed = self.counters["malformed"]
         out = self._general(dgram, recv_s)
         if self.counters["malformed"] == malformed:
@@ -453,9 +458,12 @@ class VmcAssembler(OscAssembler):
             plan: _Plan | None = _Plan(layout)
         except ValueError:
             plan = None  # valid OSC the fast path does not take: the general path, without learning it again
-        if len(self._layouts) >= self.max_layouts:
+        if sum(map(len, self._layouts.values())) >= self.max_layouts:
             self._layouts.clear()
-        self._layouts[len(dgram)] = (layout, plan)
+        same_size = self._layouts.setdefault(len(dgram), [])
+        if len(same_size) >= self.layouts_per_size:
+            del same_size[0]
+        same_size.append((layout, plan))
 
     def _fast(self, plan: _Plan, floats: np.ndarray, recv_s: float) -> list[Frame] | None:
         """`_general` for a datagram of a known layout, or None (nothing changed) when the general path must judge."""

@@ -332,6 +332,27 @@ def test_repeated_layouts_give_exactly_what_the_general_path_gives():
     assert fast.layout_hits > len(dgrams) // 2  # most datagrams did take the fast path
 
 
+def test_layouts_of_one_size_are_told_apart_and_all_taken_fast():
+    """Two bundles of the same size with different bones (Left/RightUpperLeg pad to the same length), sent in
+    turn: both layouts are kept, both read fast, frames (each missing the other leg) unchanged."""
+    rng = np.random.default_rng(5)
+
+    def half(side, k):
+        q = tuple(Rotation.random(random_state=rng).as_quat())
+        return _bundle(_bone(f"{side}UpperLeg", (0.1, -0.05, 0.0), q), _bone(f"{side}LowerLeg", (0.0, -0.45, 0.0)),
+                       _msg("/VMC/Ext/T", 0.1 * k), _msg("/VMC/Ext/OK", 1)).dgram
+
+    dgrams = [half(side, k) for k in range(60) for side in ("Left", "Right")]
+    assert len({len(d) for d in dgrams}) == 1
+    fast, general = VmcAssembler(), VmcAssembler(fast=False)
+    a = [f for d in dgrams for f in fast.process(d, 1.0)]
+    b = [f for d in dgrams for f in general.process(d, 1.0)]
+    assert len(a) == len(b) == 120 and fast.counters == general.counters
+    for fa, fb in zip(a, b):
+        np.testing.assert_array_equal(fa.positions, fb.positions)
+    assert fast.layout_hits == len(dgrams) - 2  # all but the first of each layout
+
+
 def test_packet_layout_reads_the_floats_of_its_shape_only():
     frame = _vmc_datagrams(t=1.5, layout="single")[0]
     layout = PacketLayout.learn(frame)
