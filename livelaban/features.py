@@ -753,7 +753,7 @@ class FeatureStream:
         f, c = self._pb_f, self._pb_c
         if f.stop > f.start:
             yf = np.multiply(self._w_t_desc, dg[f], out=y[f])
-            yf.max(axis=1, out=blk[::-1, self._o_sf : self._o_sf + f.stop].T)
+            blk[::-1, self._o_sf : self._o_sf + f.stop] = yf.max(axis=1).T  # (a strided `out=` is slower)
         if c.stop > c.start:
             second = 2.0 * np.multiply(self._w_half_t_desc, dg[c], out=y[c]).max(axis=1)  # [point, L descending]
             o, n = self._o_sc, c.stop - c.start
@@ -787,7 +787,7 @@ class FeatureStream:
         y = self._buf["ye"]
         if nb:  # [point, k, L]
             y = np.multiply(self._w_t, d[:, self._pbk_i].T[:, :, None], out=y[:nb])
-            y.max(axis=1, out=blk[:, self._o_eb : self._o_eb + nb].T)
+            blk[:, self._o_eb : self._o_eb + nb] = y.max(axis=1).T
         if nc:
             y = np.multiply(self._w_half_t, d[:, self._pcc_i].T[:, :, None], out=self._buf["ye"][nb:])
             first = 2.0 * y.max(axis=1).T

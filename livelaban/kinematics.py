@@ -203,6 +203,7 @@ class Kinematics:
     def reset(self) -> None:
         self._win = np.full((SUPPORT, N_POINTS, 3), np.nan)  # [oldest .. newest] input frames
         self._n_in = 0
+        self._last_bad = -1  # the newest input frame holding a NaN (those before the first count as NaN)
         self._nan_row = np.full(N_COLS, np.nan)
 
     def process(self, points: np.ndarray) -> tuple[int, np.ndarray] | None:
@@ -210,15 +211,17 @@ class Kinematics:
         if not isinstance(points, np.ndarray) or points.shape != (N_POINTS, 3):
             shape = getattr(points, "shape", None)
             raise BadFrame(f"frame {self._n_in}: points must be [{N_POINTS}, 3], got {shape!r}")
-        if np.isinf(points).any():
-            raise BadFrame(f"frame {self._n_in}: points hold infinite values")
+        if not np.isfinite(points).all():
+            if np.isinf(points).any():
+                raise BadFrame(f"frame {self._n_in}: points hold infinite values")
+            self._last_bad = self._n_in
         self._win[:-1] = self._win[1:]
         self._win[-1] = points
         self._n_in += 1
         t = self._n_in - 1 - LAG
         if t < 0:
             return None
-        if not np.isfinite(self._win).all():
+        if self._n_in - 1 - self._last_bad < SUPPORT:  # a NaN among the window's frames
             return t, self._nan_row.copy()
         return t, _rows(self._win, self._coeffs)[0]
 
