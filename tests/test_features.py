@@ -243,3 +243,33 @@ def test_bad_input(synthetic):
         F.batch_features(synthetic[:, :4], np.array([10]), np.array([20]))
     with pytest.raises(BadFrame):
         F.FeatureStream(select=None).process(np.zeros((3, 3), np.float32))
+
+
+@pytest.mark.parametrize(
+    "names",
+    [
+        [],
+        ["wrist.velocity.x.center.max"],
+        ["elbow.acceleration.y.center.min", "wrist.torsion.back.min"],
+        ["wrist.curvature.back.max", "centroid.velocity.z.front.min"],
+        ["shoulder.velocity.x.even.min", "wrist.velocity.y.zc_boundary.max"],
+        ["elbow.torsion.center.sum", "wrist.displacement.x.zc_boundary.mean"],
+        ["elbow.distance_from_start.front.max"],
+        ["wrist.distance_from_start.center.max", "centroid.distance_from_start.zc_boundary.mean"],
+        ["shoulder.distance_from_end.back.max", "wrist.distance_from_end.center.max"],
+        ["elbow.distance_from_end.front.sum", "wrist.distance_from_end.zc_boundary.mean"],
+    ],
+)
+def test_stream_plans_by_selection(synthetic, names):
+    """Each quantity is computed only where a selected feature needs it: selections that need one part alone
+    (and other window lengths) still equal batch, NaN burst included."""
+    sel = np.array([NAMES.index(n) for n in names], dtype=np.int64)
+    fs, out = _stream(synthetic[:340], sel, min_len=5, max_len=60)
+    assert fs.n_features == sel.size and out[200].shape == (56, sel.size)
+    ends = np.repeat(np.array([120, 200, 307, 333]), 56)
+    starts = ends - np.tile(np.arange(5, 61), 4)
+    batch = F.batch_features(synthetic, starts, ends, select=sel)
+    stream = np.concatenate([out[e] for e in (120, 200, 307, 333)]).astype(np.float64)
+    if sel.size:
+        _assert_close(stream, batch)
+        assert np.isnan(out[307]).all()  # every segment ending at 307 holds a row of the NaN burst
