@@ -1,6 +1,7 @@
 """Live drivers side by side: decode throughput on one core, and the latency each adds from socket to `Frame`.
 
 Run: /work/venv/bin/python bench/bench_drivers.py [--seconds S] [--only natnet|qtm|trackers|osc]
+     [--part decode|latency|both]
 
 Target (issue 5): decoding at least 20x the busiest stream a driver takes, on one core; for the optical systems
 and OSC a 360 Hz stream of 50 markers (7200 frames/s), for the magnetic trackers a Liberty 240/16 (240 Hz, 16
@@ -29,7 +30,11 @@ on the far end of a socat pty pair), osc (``/livelaban/markers`` at 360 Hz). "dr
 minus `Frame.recv_s` (taken right after the read from the socket or port); "wire" is `read()` returning minus
 the peer's send, on the one monotonic clock of the machine. The driver's share is split into the reader
 thread's work (decode, convert, queue) and the wake-up of the consumer thread, which on a loaded machine is the
-scheduler's (the p99 moves with the load of the 2 shared cores).
+scheduler's (the p99 moves with the load of the 2 shared cores). The "floor" row runs the same live base with no
+decoding at all (numbered 900-byte datagrams at 360 Hz in, empty Frames out): what the machine and the hand-off
+cost whatever the driver. The load, the CPUs and the scheduling policy are printed first; the peers always run
+at the ordinary priority, so `chrt -f 10 python bench/bench_drivers.py` measures a receiver given real-time
+priority against ordinary senders (docs/drivers.md, "Latency: what the p99 is made of").
 """
 
 from __future__ import annotations
