@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 
+from livelaban import kinematics
 from livelaban.descriptors import descriptors
 from livelaban.errors import LivelabanError
 from livelaban.frame import MODEL_POINTS
@@ -56,7 +57,9 @@ def test_design_is_the_papers(corpus):
         n = tk.points.shape[0]
         assert tk.points.dtype == np.float32 and tk.points.shape == (n, len(MODEL_POINTS), 3)
         assert np.isfinite(tk.points).all()
-        assert 10 <= tk.stroke_start <= 20 and 10 <= n - 1 - tk.stroke_end <= 20
+        assert 17 <= tk.stroke_start <= 27 and 17 <= n - 1 - tk.stroke_end <= 27
+        # boundaries moved by +-10 (error and variant shift) keep complete kinematics rows: no clipping
+        assert tk.stroke_start - 10 >= kinematics.BACK - 1 and tk.stroke_end + 10 <= n - kinematics.LAG - 1
         assert MIN_STROKE <= tk.stroke_end - tk.stroke_start <= MAX_STROKE
         np.testing.assert_allclose(tk.points[:, 4], tk.points[:, :3].mean(axis=1), atol=1e-6)
         lo, hi = ((-1.0, -0.6), (-0.15, 0.15), (0.6, 1.0))[tk.level]

@@ -49,9 +49,9 @@ PRIMITIVES: tuple[str, ...] = (
 # Stroke lengths e - s in model frames: inside the scorer's 20..100 with room for the +-5 variant shifts.
 MIN_STROKE = 24
 MAX_STROKE = 96
-# Still frames before and after each stroke: a boundary perturbed by +-5 and then shifted by the +-5 variant
-# offsets stays inside the take.
-REST_MIN, REST_MAX = 10, 20
+# Still frames before and after each stroke: a boundary moved by up to +-10 frames (a +-5 boundary error, then
+# the +-5 variant offsets) stays inside the frames whose kinematics are complete (7 .. n - 7), unclipped.
+REST_MIN, REST_MAX = 17, 27
 # Laban reach space as a fraction of the arm length l1 + l2 (shoulder to wrist).
 NEAR, MID, FAR = 0.45, 0.70, 0.90
 KEEP_OFF = 0.30  # the wrist stays this many arm lengths from the shoulder (smoothly)
@@ -100,7 +100,8 @@ class Take:
 
     `points` is `[n, 5, 3]` float32 world positions in metres at 30 Hz, Y-up, in `MODEL_POINTS` order, not
     normalised. Frames `stroke_start..stroke_end` (inclusive) are the stroke; the arm is still before and
-    after, with 10-20 rest frames on each side (so +-10 frames of boundary shift stay inside the take).
+    after, with 17-27 rest frames on each side (so a boundary moved by up to +-10 frames stays inside the frames
+    whose kinematics are complete).
     """
 
     points: np.ndarray

@@ -12,7 +12,10 @@ Data decisions (documented in docs/model.md):
   another factor gives f "neutral" (EMOTE keeps the other factors near neutral; the run-time nets see every
   kind of motion). Classes are balanced by sample weights, and accuracy is the balanced accuracy (the mean
   recall of the three classes), so always answering "neutral" scores 1/3, not 3/4.
-- A shifted boundary is clipped to the take (rest frames around each stroke make this rare).
+- Boundaries at run time are never exact, so variant net k trains on its shift plus a boundary error drawn
+  per (take, net) in +-`boundary_error` frames (the +-5 of the perturbation check), with fresh features.
+- A shifted boundary is clipped to the frames with complete kinematics (the corpus's 17-27 rest frames
+  around each stroke keep every boundary moved by up to +-10 frames inside them).
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ class TrainSettings:
     max_iter: int = 500
     variant_iter: int = 200
     l2_grid: tuple[float, ...] = (1e-3, 1e-2, 3e-2)
-    jitter: int = 0  # > 0: variant net k trains on shifts drawn within +-jitter of its own (0: the paper)
+    boundary_error: int = 5  # variant net k trains on its shift plus an error in +-this per boundary (0: the paper)
     l2: float = 1e-3
     saliency_l2: float = 1e-2
 
@@ -274,14 +277,6 @@ def segment_features(points, starts, ends, select, counter: dict | None = None) 
     return np.asarray(batch_features(points, s, e, select=select), dtype=np.float64)
 
 
-def _jittered(shifts: np.ndarray, jitter: int, n_takes: int, rng: np.random.Generator) -> np.ndarray:
-    """[n_takes, N] indices of shifts within +-jitter of each shift (clipped to the grid)."""
-    r = int(np.abs(shifts).max())
-    d = rng.integers(-jitter, jitter + 1, size=(n_takes, len(shifts), 2))
-    sh = np.clip(shifts[None] + d, -r, r)
-    return (sh[..., 0] + r) * (2 * r + 1) + (sh[..., 1] + r)
-
-
 def _predict_sum(fm: FactorModel, x_var: np.ndarray) -> np.ndarray:
     """Arg-max classes [B] of the summed variant outputs; `x_var` [B, N, F_union]."""
     return np.argmax(numpy_forward([fm], x_var)[:, 0], axis=-1)
@@ -359,6 +354,16 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
         segment_features(p, [a + d[0]], [b + d[1]], union)[0] for p, a, b, d in zip(points, starts, ends, pert)
     ])
     x_pert = x_pert_all[test_idx]
+    train_idx = np.flatnonzero(train_mask)
+    clip_err: dict = {}
+    if s.boundary_error > 0:  # net k's training segments: its shift plus a boundary error, one per (take, net)
+        err = _rng(seed, 3).integers(-s.boundary_error, s.boundary_error + 1, size=(len(train_idx), len(shifts), 2))
+        x_var_train = np.stack([
+            segment_features(points[i], starts[i] + shifts[:, 0] + d[:, 0], ends[i] + shifts[:, 1] + d[:, 1], union, clip_err)
+            for i, d in zip(train_idx, err)
+        ])
+    else:
+        x_var_train = x_var[train_idx]
     tick("variant features")
     k0 = int(np.flatnonzero((shifts[:, 0] == 0) & (shifts[:, 1] == 0))[0])
 
@@ -371,9 +376,7 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
             x_val=x_pert_all[val_mask][:, cols],
         )
         tick(f"net {f}")
-        x_tr = x_var[train_mask][:, :, cols]
-        if s.jitter > 0:  # each (take, net) pair reads a neighbouring shift's features
-            x_tr = x_tr[np.arange(len(x_tr))[:, None], _jittered(shifts, s.jitter, len(x_tr), _rng(seed, 3, g))]
+        x_tr = x_var_train[:, :, cols]
         z_var = ((x_tr - mean) / scale) @ comp  # [m, N, P]
         init = MLP(*(np.repeat(a, len(shifts), axis=0) for a in (net.w1, net.b1, net.w2, net.b2)))
         w = balanced_weights(y[train_mask])
@@ -410,6 +413,7 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
         "test_performers": sorted(np.unique(performers[test_mask]).tolist()),
         "clipped_static": clip_static,
         "clipped_variants": clip_var,
+        "clipped_variants_error": clip_err,
         "n_features_total": len(names),
         "n_features_usable": int(len(usable)),
         "n_features_union": int(len(union)),
