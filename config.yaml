@@ -45,7 +45,7 @@ scorer:
   vote: hard
   # A segment is properly classified when, for every factor, the winning class's mean rating over the
   # variants is at least this.
-  confidence: 0.6
+  confidence: 0.55
   # What a segment's start vote weighs, its end vote weighing 1 (the paper: 1). With the shipped model the
   # start votes pile up about 12 frames inside the next stroke (docs/decisions.md 10): tuned down.
   start_weight: 0.25
@@ -56,9 +56,9 @@ peaks:
   # Bins in the moving average that makes the dynamic threshold (paper: 100).
   window: 100
   # threshold method: the minimum peak size; the thresholds sit half of it above and below the average.
-  min_peak: 1.0
+  min_peak: 0.5
   # extrema method: consecutive surviving extrema differ in height by at least this.
-  prune: 3.0
+  prune: 2.0
   # Send provisional boundaries (from end votes, 5 frames late) before the final ones.
   provisional: true
   # The provisional picker sees only end votes (1 / (1 + start_weight) of the final height): its min_peak

@@ -53,7 +53,7 @@ class ScorerConfig:
     max_len: int = 100
     max_shift: int = 5
     vote: Literal["hard", "soft"] = "hard"
-    confidence: float = 0.6
+    confidence: float = 0.55
     start_weight: float = 0.25
 
 
@@ -61,8 +61,8 @@ class ScorerConfig:
 class PeaksConfig:
     method: Literal["threshold", "extrema"] = "threshold"
     window: int = 100
-    min_peak: float = 1.0
-    prune: float = 3.0
+    min_peak: float = 0.5
+    prune: float = 2.0
     provisional: bool = True
     provisional_scale: float = 0.8
     locate: Literal["max", "centroid"] = "centroid"
