@@ -197,9 +197,18 @@ class MarkerAssembler(OscAssembler):
                 and group_tags == GROUP_TAGS * (len(group_tags) // 4)):  # the usual: (s f f f)*
             xs, ys, zs = groups[1::4], groups[2::4], groups[3::4]
             if math.isfinite(sum(xs) + sum(ys) + sum(zs)):  # float32: all finite iff their sum is
-                if not self._admit(head[0]):
+                performer, names = head[0], groups[0::4]
+                if not self._admit(performer):
                     return None
-                self._put_all(head[0], groups[0::4], xs, ys, zs)
+                rows = self._rows.get(performer)
+                if rows is not None and performer not in self._pending:  # the usual: a known set, nothing pending
+                    try:
+                        order = [rows[name] for name in names]
+                    except KeyError:  # a new marker: counted by `_put_all`
+                        order = None
+                    if order is not None and len(set(order)) == len(order):  # each row once: placed at once
+                        return self._close(*head, recv_s, (order, (xs, ys, zs)))
+                self._put_all(performer, names, xs, ys, zs)
                 return self._close(*head, recv_s)
         markers = [(groups[k], numbers(groups, k + 1, 3)) for k in range(0, len(groups), 4)]
         if head is None or len(groups) % 4 or any(not isinstance(n, str) or v is None for n, v in markers):
@@ -229,8 +238,10 @@ class MarkerAssembler(OscAssembler):
             return None
         return self._close(*head, recv_s)
 
-    def _close(self, performer: str, number: int, t_s: float, recv_s: float) -> Frame | None:
-        pending = self._pending.pop(performer, {})
+    def _close(self, performer: str, number: int, t_s: float, recv_s: float, given=None) -> Frame | None:
+        """Close `performer`'s frame `number` with its pending markers, or with `given` = (rows, (xs, ys, zs)):
+        the markers of a whole-frame message, each of a known row, once, with nothing pending."""
+        pending = self._pending.pop(performer, {}) if given is None else {}
         last = self._last_index.get(performer)
         if last is not None:
             if number == last:
@@ -242,7 +253,7 @@ class MarkerAssembler(OscAssembler):
                 self.counters["rewinds"] += 1
         rows = self._rows.get(performer)
         if rows is None:
-            if not pending:
+            if not pending:  # (`given` comes only once the rows are fixed)
                 self.counters["empty"] += 1
                 return None
             rows = self._rows[performer] = {name: i for i, name in enumerate(pending)}
@@ -250,7 +261,9 @@ class MarkerAssembler(OscAssembler):
         self._last_index[performer] = number
         positions = np.full((len(rows), 3), np.nan, dtype=np.float32)
         with np.errstate(over="ignore"):
-            if pending:
+            if given is not None:
+                positions[given[0]] = np.array(given[1], dtype=np.float32).T
+            elif pending:
                 positions[[rows[name] for name in pending]] = list(pending.values())
             if self.scale != 1.0:
                 positions *= np.float32(self.scale)

@@ -507,6 +507,40 @@ def test_float32_fast_paths_equal_the_general_checks():
     assert fast.counters["frames"] == 40
 
 
+def test_whole_frames_in_the_order_of_the_last_equal_the_general_checks():
+    """`/livelaban/markers` frames repeating the names of the previous one (the usual stream) are placed by the
+    rows learned from it; frames, counters equal the general per-argument checks (float64), with reorderings,
+    omitted and new markers, markers sent one by one before a whole frame, two performers, duplicate and
+    skipped frame numbers, and values that overflow float32 once scaled."""
+    rng = np.random.default_rng(8)
+    names = [f"M{i:02d}" for i in range(12)]
+    streams = {"f": [], "d": []}
+    for k in range(150):
+        performer = "p" if k % 10 else "q"
+        these = list(names)
+        if k % 17 == 5:
+            these = these[::-1]
+        if k % 13 == 7:
+            del these[k % 12]
+        if k % 29 == 11:
+            these.append("late")
+        vals = rng.normal(0.0, 1.0, (len(these), 3)).astype(np.float32).astype(float).tolist()
+        if k % 31 == 3:
+            vals[0][1] = 3e38
+        number = k // 2 if k % 23 == 9 else k
+        flat = [v for n, xyz in zip(these, vals) for v in (n, *xyz)]
+        for tag, out in streams.items():
+            if k % 19 == 4:
+                out.append(_typed("/livelaban/marker", [performer, these[0], *vals[0]], tag))
+            out.append(_typed("/livelaban/markers", [performer, number, k / 8, *flat], tag))
+    fast, general = MarkerAssembler(scale=10.0), MarkerAssembler(scale=10.0)
+    a, b = _feed(fast, streams["f"], 2.0), _feed(general, streams["d"], 2.0)
+    _same_frames(a, b)
+    assert fast.counters == general.counters and fast.counters["frames"] > 100
+    assert fast.counters["new_markers"] > 0 and fast.counters["duplicates"] + fast.counters["rewinds"] > 0
+    assert np.isnan(np.stack([f.positions for f in a if f.performer == "p"])).any()
+
+
 def test_marker_map_takes_unity_bones_with_the_bvh_preset():
     """No vmc preset is needed: the bvh preset finds RightHand, RightLowerArm, RightUpperArm and Neck."""
     right = MarkerMap.from_names(HUMAN_BONES, preset="auto")
