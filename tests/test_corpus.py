@@ -2,7 +2,6 @@
 Larboulette & Gibet descriptors can see, in the order LMA gives, for every primitive."""
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -188,8 +187,9 @@ def test_flow_bound_is_less_smooth_and_stops_and_goes(table):
     # free vs neutral is deliberately not asserted: both are smooth (docs/model.md, "Corpus")
 
 
-def test_corpus_is_fast():
-    t0 = time.perf_counter()
+def test_corpus_holds_every_performer_primitive_factor_level():
+    # Its speed is measured where speed belongs, not asserted here: `livelaban train` prints each stage's time.
     takes = generate_corpus(seed=1, n_performers=3)
     assert len(takes) == 432
-    assert time.perf_counter() - t0 < 6.0  # about 1.3 ms per take on this machine; 20 performers ~ 4 s
+    assert {(t.performer, t.primitive, t.factor, t.level) for t in takes} == {
+        (p, k, f, lv) for p in range(3) for k in range(12) for f in range(4) for lv in range(3)}

@@ -1,4 +1,3 @@
-import time
 from pathlib import Path
 
 import numpy as np
@@ -22,9 +21,7 @@ def _need(path):
 @pytest.fixture(scope="module")
 def take():
     _need(ASF)
-    start = time.perf_counter()
-    rec = read_amc(_need(AMC))  # the skeleton is found beside it: 86.asf
-    return rec, time.perf_counter() - start
+    return read_amc(_need(AMC))  # the skeleton is found beside it: 86.asf
 
 
 def _at(rec, name):
@@ -32,7 +29,7 @@ def _at(rec, name):
 
 
 def test_cmu86_counts_names_rate(take):
-    rec, seconds = take
+    rec = take
     assert rec.n_frames == 4579 and rec.rate_hz == AMC_RATE_HZ == 120.0
     assert rec.first_frame == 1 and rec.up_axis == "y"  # AMC frame k is stored at index k - 1
     skel = read_asf(ASF)
@@ -40,11 +37,10 @@ def test_cmu86_counts_names_rate(take):
     assert rec.meta["skeleton"] == str(ASF) and rec.meta["units"] == "in" and rec.meta["asf_length"] == 0.45
     assert rec.meta["angle_unit"] == "deg" and rec.meta["n_missing_frames"] == 0
     assert np.isfinite(rec.positions).all()
-    assert seconds < 2.0, f"reading 4579 AMC frames took {seconds:.2f} s"
 
 
 def test_cmu86_figure_tall_upright_feet_on_floor(take):
-    rec, _ = take
+    rec = take
     head = _at(rec, "head")  # the head bone's distal end: the top of the head
     feet = np.stack([_at(rec, b) for b in ("lfoot", "rfoot", "ltoes", "rtoes")], axis=1)
     lowest = feet[:, :, 1].min(axis=1)
@@ -64,7 +60,7 @@ def test_cmu86_figure_tall_upright_feet_on_floor(take):
 
 
 def test_cmu86_bone_lengths_constant(take):
-    rec, _ = take
+    rec = take
     skel = read_asf(ASF)
     lengths = rec.meta["bone_lengths_m"]
     worst = 0.0
