@@ -507,9 +507,9 @@ def test_float32_fast_paths_equal_the_general_checks():
     assert fast.counters["frames"] == 40
 
 
-def test_whole_frames_in_the_order_of_the_last_equal_the_general_checks():
-    """`/livelaban/markers` frames repeating the names of the previous one (the usual stream) are placed by the
-    rows learned from it; frames, counters equal the general per-argument checks (float64), with reorderings,
+def test_whole_frames_placed_by_rows_equal_the_general_checks():
+    """`/livelaban/markers` frames of known, distinct markers (the usual stream) are placed by their rows at
+    once; frames, counters equal the general per-argument checks (float64), with reorderings,
     omitted and new markers, markers sent one by one before a whole frame, two performers, duplicate and
     skipped frame numbers, and values that overflow float32 once scaled."""
     rng = np.random.default_rng(8)
