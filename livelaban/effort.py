@@ -230,13 +230,31 @@ class EffortModel:
         g = np.concatenate(parts) if parts else np.zeros((0, n, self.n_prepared), np.float32)
         return self.rate_prepared(g)
 
-    def prepare(self, rows: np.ndarray) -> np.ndarray:
-        """Prepared rows of feature rows [M, F]: [M, N, K] when `per_variant`, else [M, K]; float32."""
+    def prepare(self, rows: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Prepared rows of feature rows [M, F]: [M, N, K] when `per_variant`, else [M, K]; float32.
+
+        With `out` (a C-contiguous float32 array of that shape) onnxruntime writes into it and it is returned:
+        the scorer's cache slot, saving a copy of the frame's prepared rows.
+        """
         if rows.dtype != np.float32 or rows.ndim != 2 or rows.shape[1] != len(self.feature_names):
             raise ModelError(f"prepare() wants float32 [M, {len(self.feature_names)}], got {rows.dtype} {rows.shape}")
         if self.format == FORMAT_V1:
-            return rows
-        return self._sess.run([self._first], {"X": np.ascontiguousarray(rows), self._second: self._no_g})[0]
+            if out is None:
+                return rows
+            out[...] = rows
+            return out
+        rows = np.ascontiguousarray(rows)
+        if out is None:
+            return self._sess.run([self._first], {"X": rows, self._second: self._no_g})[0]
+        shape = (len(rows), self.n_variants, self.n_prepared) if self.per_variant else (len(rows), self.n_prepared)
+        if out.dtype != np.float32 or out.shape != shape or not out.flags.c_contiguous:
+            raise ModelError(f"prepare(out=) wants a C-contiguous float32 {list(shape)}, got {out.dtype} {out.shape}")
+        io = self._sess.io_binding()
+        io.bind_cpu_input("X", rows)
+        io.bind_cpu_input(self._second, self._no_g)
+        io.bind_output(self._first, "cpu", 0, np.float32, list(shape), out.ctypes.data)
+        self._sess.run_with_iobinding(io)
+        return out
 
     def rate_prepared(self, g: np.ndarray) -> np.ndarray:
         """Summed ratings [B, 4, 3] float32 from the gathered prepared rows `g` [B, N, K] of B segments."""

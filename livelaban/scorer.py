@@ -59,9 +59,9 @@ class IncrementalScorer:
 
     Args:
         model: an object with `rate(X [B, N, F] float32) -> [B, 4, 3]` (summed over the N variants) and
-            `shifts` `[N, 2]` (ds, de); optionally `prepare(rows [M, F])` -> `[M, K]`, or `[M, N, K]` when
-            `model.per_variant` (variant k reads slice k), with `rate_prepared(G [B, N, K]) -> [B, 4, 3]`,
-            used instead of `rate` when both are there.
+            `shifts` `[N, 2]` (ds, de); optionally `prepare(rows [M, F], out=None)` -> `[M, K]`, or
+            `[M, N, K]` when `model.per_variant` (variant k reads slice k; with `out` it writes there), with
+            `rate_prepared(G [B, N, K]) -> [B, 4, 3]`, used instead of `rate` when both are there.
         min_len, max_len: candidate segment lengths e - s in frames (paper: 20..100 at 30 Hz).
         vote: "hard" or "soft" (see `classify`).
         confidence: the threshold of hard votes.
@@ -113,13 +113,15 @@ class IncrementalScorer:
         for r in range(self.n_ends):
             slot = (r + de) % self.n_ends
             self._gather[r] = slot[None, :] * self.n_lengths + row
+        self._rows = self._gather.copy()  # the feature row each (segment, variant) reads: its validity
         if self.per_variant:  # rows of the cache hold N slices: variant k of a segment reads slice k
             self._gather = self._gather * len(shifts) + np.arange(len(shifts))
         self._offsets = -lengths  # s - e0 for the segments in order
         self.reset()
 
     def reset(self) -> None:
-        self._cache: np.ndarray | None = None  # [n_ends * n_lengths (* N), K], allocated on the first frame
+        self._cache: np.ndarray | None = None  # allocated on the first frame
+        self._flat: np.ndarray | None = None
         self._valid = np.zeros(self.n_ends * self.n_lengths, dtype=bool)
         self._next_end: int | None = None
         self._held = 0
@@ -133,13 +135,16 @@ class IncrementalScorer:
         if self._next_end is not None and end != self._next_end:
             raise ValueError(f"feature ends must be consecutive: expected {self._next_end}, got {end}")
         rows = np.asarray(rows, dtype=np.float32)
-        stored = self.model.prepare(rows) if self.prepares else rows
-        stored = stored.reshape(-1, stored.shape[-1])  # per variant: row r's slice k at r * N + k
-        per_row = len(stored) // self.n_lengths
-        if self._cache is None:
-            self._cache = np.full((self.n_ends * len(stored), stored.shape[1]), np.nan, dtype=np.float32)
         slot = end % self.n_ends
-        self._cache[slot * len(stored) : (slot + 1) * len(stored)] = stored
+        if self._cache is None:  # [n_ends, n_lengths (, N), K]: one slot of prepared rows per end
+            first = self.model.prepare(rows) if self.prepares else rows
+            self._cache = np.full((self.n_ends, *first.shape), np.nan, dtype=np.float32)
+            self._flat = self._cache.reshape(-1, first.shape[-1])  # per variant: row r's slice k at r * N + k
+            self._cache[slot] = first
+        elif self.prepares:
+            self.model.prepare(rows, out=self._cache[slot])  # written in place
+        else:
+            self._cache[slot] = rows
         self._valid[slot * self.n_lengths : (slot + 1) * self.n_lengths] = np.isfinite(rows).all(axis=1)
         self._next_end = end + 1
         self._held = min(self._held + 1, self.n_ends)
@@ -148,12 +153,12 @@ class IncrementalScorer:
         if self._held < self.n_ends:
             return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), [], 0)
         idx = self._gather[e0 % self.n_ends]
-        ok = self._valid[idx // per_row].all(axis=1) & (e0 + self._offsets - self.max_shift >= 0)
+        ok = self._valid[self._rows[e0 % self.n_ends]].all(axis=1) & (e0 + self._offsets - self.max_shift >= 0)
         n_skip = int(self.n_segments - ok.sum())
         self.n_skipped += n_skip
         if not ok.any():
             return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), [], n_skip)
-        X = np.take(self._cache, idx[ok], axis=0)  # [B, N, K] prepared rows (or [B, N, F] feature rows)
+        X = np.take(self._flat, idx[ok], axis=0)  # [B, N, K] prepared rows (or [B, N, F] feature rows)
         rated = self.model.rate_prepared(X) if self.prepares else self.model.rate(X)
         ratings = np.asarray(rated, dtype=np.float32) / np.float32(len(self.shifts))
         starts = (e0 + self._offsets[ok]).astype(np.int64)

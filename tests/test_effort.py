@@ -160,6 +160,20 @@ def test_prepare_then_rate_prepared_equals_rate_and_the_numpy_reference():
         model.rate_prepared(np.zeros((2, 9, model.n_hidden + 1), np.float32))
 
 
+def test_prepare_into_a_given_array_writes_the_same_values_there():
+    model = EffortModel.from_bytes(tiny_ensemble(12, n_variants=9, seed=5))
+    rows = np.random.default_rng(8).normal(size=(7, 12)).astype(np.float32)
+    cache = np.full((3, 7, 9, model.n_hidden), np.nan, np.float32)
+    got = model.prepare(rows, out=cache[1])
+    assert got is cache[1] or np.shares_memory(got, cache)
+    np.testing.assert_array_equal(cache[1], model.prepare(rows))
+    assert np.isnan(cache[0]).all() and np.isnan(cache[2]).all()  # nothing written beside it
+    with pytest.raises(ModelError, match=r"prepare\(out=\) wants a C-contiguous float32 \[7, 9, "):
+        model.prepare(rows, out=np.zeros((7, 9, model.n_hidden + 1), np.float32))
+    with pytest.raises(ModelError, match="C-contiguous float32"):
+        model.prepare(rows, out=cache[:, 0])  # a strided view
+
+
 def test_format_2_files_still_load_with_shared_projected_rows():
     names = [feature_names()[i] for i in range(12)]
     factors = tiny_factors(12, n_variants=9, seed=5)

@@ -29,10 +29,13 @@ class _Graph:
         self.n_features, self.n_hidden = n_features, self.sess.get_outputs()[0].shape[2]
         self.n_prepared_rows = 0
 
-    def prepare(self, rows):
+    def prepare(self, rows, out=None):
         self.n_prepared_rows += len(rows)
         empty = np.zeros((0, len(self.shifts), self.n_hidden), np.float32)
-        return self.sess.run(["A"], {"X": np.ascontiguousarray(rows, np.float32), "AG": empty})[0]
+        a = self.sess.run(["A"], {"X": np.ascontiguousarray(rows, np.float32), "AG": empty})[0]
+        if out is not None:
+            out[...] = a
+        return a
 
     def rate_prepared(self, ag):
         self.calls += len(ag)
