@@ -466,18 +466,25 @@ def _osc_sender(n_frames: int, port_q, sent_q) -> None:
     sock.close()
 
 
-def latency_osc(seconds: float) -> list[str]:
+def _sender_latency(row: tuple[str, str], sender, open_receiver, port_of, seconds: float) -> list[str]:
+    """A forked `sender(n_frames, port_q, sent_q)` sends to the receiver's UDP port (sent to it by `port_of`)."""
     n_frames = int(seconds * RATE_HZ)
     ctx = mp.get_context("fork")
     port_q, sent_q = ctx.Queue(), ctx.Queue()
-    peer = ctx.Process(target=_osc_sender, args=(n_frames, port_q, sent_q), daemon=True)
+    peer = ctx.Process(target=sender, args=(n_frames, port_q, sent_q), daemon=True)
     peer.start()  # before the driver's thread runs: fork only a single-threaded process
-    with open_driver("osc://127.0.0.1:0?format=markers&queue=1024") as drv:
-        port_q.put(drv.address[1])
+    with open_receiver() as drv:
+        port_q.put(port_of(drv))
         reads, counters = _consume(drv, n_frames, seconds + 5.0)
     sent_at = sent_q.get(timeout=5.0)
     peer.join(5.0)
-    return _latency_row("osc", "UDP markers", reads, n_frames, sent_at, counters)
+    return _latency_row(*row, reads, n_frames, sent_at, counters)
+
+
+def latency_osc(seconds: float) -> list[str]:
+    return _sender_latency(("osc", "UDP markers"), _osc_sender,
+                           lambda: open_driver("osc://127.0.0.1:0?format=markers&queue=1024"),
+                           lambda drv: drv.address[1], seconds)
 
 
 # ----------------------------------------------------------------------------------------------- floor
@@ -534,17 +541,8 @@ def _raw_sender(n_frames: int, port_q, sent_q) -> None:
 
 
 def latency_floor(seconds: float) -> list[str]:
-    n_frames = int(seconds * RATE_HZ)
-    ctx = mp.get_context("fork")
-    port_q, sent_q = ctx.Queue(), ctx.Queue()
-    peer = ctx.Process(target=_raw_sender, args=(n_frames, port_q, sent_q), daemon=True)
-    peer.start()
-    with _RawUdp() as drv:
-        port_q.put(drv._sock.getsockname()[1])
-        reads, counters = _consume(drv, n_frames, seconds + 5.0)
-    sent_at = sent_q.get(timeout=5.0)
-    peer.join(5.0)
-    return _latency_row("floor", "UDP no decode", reads, n_frames, sent_at, counters)
+    return _sender_latency(("floor", "UDP no decode"), _raw_sender, _RawUdp,
+                           lambda drv: drv._sock.getsockname()[1], seconds)
 
 
 # --------------------------------------------------------------------------------------------- latency
