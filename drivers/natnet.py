@@ -31,6 +31,7 @@ server's clock frequency. Frame-number gaps are counted as ``dropped``; a repeat
 from __future__ import annotations
 
 import ipaddress
+import operator
 import select
 import socket
 import struct
@@ -52,6 +53,14 @@ MULTICAST_GROUP = "239.255.42.99"
 RECV_BUFFER_BYTES = 4 * 1024 * 1024
 ALL_SET = "all"
 MAX_FALLBACK_MARKERS = 512  # fallback rows per model; a marker id beyond is counted as unnamed
+MAX_FRAME_LAYOUTS = 16  # frame layouts remembered (by packet length) for the fast decoding path
+_UNSEEN = object()
+_NAN3 = np.full(3, np.nan, "<f4").tobytes()
+_PAD = _NAN3 + b"\x01\x00"  # appended to a packet for the rows no marker fills: NaN positions, occluded
+_ODD = bytes(b & nn.OCCLUDED for b in range(256))  # a params low byte -> its occluded bit
+_INF, _MINUS_INF = np.float32(np.inf).tobytes(), np.float32(-np.inf).tobytes()
+_COPIED_KEYS = ("malformed", "dropped", "duplicates", "rewinds", "unnamed", "overflow")
+_COPIED = operator.itemgetter(*_COPIED_KEYS)  # the session's counters the driver shows
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,6 +179,8 @@ class NatNetSession:
         self._last_number: int | None = None
         self._pending_requests: deque[str] = deque(maxlen=16)
         self._detected = False  # the version was guessed from a frame; a server info overrides it
+        self._frame_layouts: dict[int, nn.FrameLayout | None] = {}  # by packet length; None: not learnable
+        self._decoded_by: nn.FrameLayout | None = None  # the layout that decoded the last frame, if one did
 
     # ------------------------------------------------------------------------------------------- input
 
@@ -199,12 +210,17 @@ class NatNetSession:
         return self._release()
 
     def _feed(self, packet: bytes, recv_s: float) -> list[NatNetFrame]:
+        layout = self._frame_layouts.get(len(packet))
+        if layout is not None and layout.version == self.version:  # the fast path: a frame laid out as before
+            frame = layout.decode(packet)
+            if frame is not None:
+                self._decoded_by = layout
+                return self._on_frame(frame, recv_s, packet)
         message_id, payload = nn.split_header(packet)
         if message_id == nn.MessageId.FRAME_OF_DATA:
             if self.version is None:
                 self.version, self._detected = nn.detect_frame_version(packet), True
-            frame = nn.decode_frame(packet, self.version)
-            return self._on_frame(frame, recv_s)
+            return self._on_frame(self._decode_frame(packet), recv_s, packet)
         if message_id == nn.MessageId.SERVER_INFO:
             info = nn.decode(packet)
             self.server_info = info
@@ -218,12 +234,26 @@ class NatNetSession:
             command = self._pending_requests.popleft() if self._pending_requests else None
             if command == "FrameRate" and message_id == nn.MessageId.RESPONSE and len(payload) == 4:
                 (rate,) = struct.unpack("<f", payload)
-                if np.isfinite(rate) and rate > 0:
+                if np.isfinite(rate) and rate > 0 and float(rate) != self.rate_hz:
                     self.rate_hz = float(rate)
+                    for lay in self._layouts.values():
+                        self._stream(lay)
             return []
         nn.decode(packet)  # anything else must at least be a well-formed message
         self.counters["other"] += 1
         return []
+
+    def _decode_frame(self, packet: bytes) -> nn.FrameOfData:
+        """`nn.decode_frame`; the frame's layout is learned for the next frames of its length (`_feed`)."""
+        n = len(packet)
+        layout = self._frame_layouts.get(n, _UNSEEN)
+        self._decoded_by = None
+        frame = nn.decode_frame(packet, self.version)  # raises for a malformed packet: nothing is learned
+        if layout is _UNSEEN or layout is not None:  # new length, or a changed layout: learn it
+            if len(self._frame_layouts) >= MAX_FRAME_LAYOUTS:
+                self._frame_layouts.clear()
+            self._frame_layouts[n] = nn.FrameLayout.learn(packet, self.version)
+        return frame
 
     def _decode_definitions(self, packet: bytes) -> nn.ModelDefinitions:
         if self.version is not None and not self._detected:
@@ -266,6 +296,9 @@ class NatNetSession:
                 self._spans.append((lay, rows, n))
                 rows += n
         self._n_rows = rows
+        self._plan_key: bytes | None = None  # the ids of the last frame's labeled markers, placed by `_plan`
+        self._plan: tuple = ()
+        self._gather: tuple | None = None  # the same placement as byte offsets in packets of one layout
 
     def _stream(self, lay: _Layout) -> None:
         info = self.streams.get(lay.name)
@@ -274,7 +307,7 @@ class NatNetSession:
             self.streams = {**self.streams, lay.name: StreamInfo(lay.name, lay.marker_names, self.rate_hz,
                                                                   self.up_axis, self.source)}
 
-    def _on_frame(self, frame: nn.FrameOfData, recv_s: float) -> list[NatNetFrame]:
+    def _on_frame(self, frame: nn.FrameOfData, recv_s: float, packet: bytes | None = None) -> list[NatNetFrame]:
         number = frame.frame_number
         last = self._last_number
         if last is not None:
@@ -298,7 +331,7 @@ class NatNetSession:
                 self.counters["overflow"] += 1
             self._held.append((frame, recv_s))
             return self.expire(recv_s)
-        return self._convert(frame, recv_s)
+        return self._convert(frame, recv_s, packet)
 
     def _release(self) -> list[NatNetFrame]:
         out: list[NatNetFrame] = []
@@ -325,41 +358,115 @@ class NatNetSession:
             self._stream(lay)
             self._rebuild()
 
-    def _convert(self, frame: nn.FrameOfData, recv_s: float) -> list[NatNetFrame]:
+    def _place(self, lm: nn.Markers, key: bytes) -> tuple:
+        """Where the labeled markers with these ids go (kept for the next frames with the same ids): records
+        `src` to buffer `rows`, active markers' records `idx` to rows `act` (or None), the unnamed count, and
+        whether a model unknown to the definitions is among them."""
+        ids = lm.ids.astype(np.int64)
+        models, marker = ids >> 16, ids & 0xFFFF
+        base = self._base[models]
+        ok = (base >= 0) & (marker >= 1) & (marker <= self._limit[models])
+        src = np.flatnonzero(ok)
+        rows = base[ok] + marker[ok] - 1
+        idx = act = None
+        unnamed, unknown = 0, False
+        if len(rows) != len(ids):
+            if self._active:  # active markers carry their active id, listed in the rigid body's labels
+                miss = np.flatnonzero(~ok)
+                active = self._active
+                hits = [(i, active[k]) for i, k in zip(miss.tolist(), ids[miss].tolist()) if k in active]
+                if hits:
+                    idx, act = (np.array(v) for v in zip(*hits))
+            unnamed = int(((base >= 0) & ~ok).sum())
+            unknown = self.definitions is not None and not self._known[models].all()
+        self._plan_key, self._plan = key, (src, rows, idx, act, unnamed, unknown)
+        return self._plan
+
+    def _gather_plan(self, labeled: tuple[int, int, int], packet: bytes) -> tuple | None:
+        """The current placement `_plan` as byte offsets in packets whose labeled markers sit at `labeled`
+        (count, offset, stride): each buffer row's 12 position bytes and its params byte, or those of a pad of
+        NaN positions flagged occluded past the packet's end. None when rows are placed twice (the general
+        path keeps its order of assignment)."""
+        src, rows, idx, act, unnamed, unknown = self._plan
+        placed = np.concatenate([rows, act]) if idx is not None else rows
+        if len(np.unique(placed)) != len(placed) or not self._n_rows:
+            return None
+        record = np.full(self._n_rows, -1, np.int64)
+        record[rows] = src
+        if idx is not None:
+            record[act] = idx
+        n, at, stride = labeled
+        n_bytes = len(packet)
+        start = np.where(record >= 0, at + record * stride, n_bytes)
+        pos_at = nn.MARKER_DTYPE.fields["pos"][1]
+        params_at = nn.MARKER_DTYPE.fields["params"][1]  # little-endian: the occluded bit is in its low byte
+        pos = np.where(record >= 0, start + pos_at, n_bytes).tolist()
+        params = np.where(record >= 0, start + params_at, n_bytes + 12).tolist()
+        get_rows = operator.itemgetter(*(slice(a, a + 12) for a in pos), slice(0, 0))  # never a lone item
+        get_flags = operator.itemgetter(*params, n_bytes + 13)  # the pad's last byte, 0: never occluded
+        id_bytes = [at + j * stride + k for j in range(n) for k in range(4)]
+        get_ids = operator.itemgetter(*id_bytes)
+        expected = get_ids(packet)
+        if bytes(expected) != self._plan_key:  # the plan is not this packet's (cannot happen: kept safe)
+            return None
+        return (labeled, get_ids, expected, get_rows, get_flags, unnamed, unknown, len(placed) > 0)
+
+    def _convert(self, frame: nn.FrameOfData, recv_s: float, packet: bytes | None = None) -> list[NatNetFrame]:
         lm = frame.labeled_markers
         if self._fallback:
             self._fallback_layouts(lm)
+        layout = self._decoded_by if packet is not None else None
+        g = self._gather
+        if layout is not None and g is not None and g[0] == layout.labeled_markers and g[1](packet) == g[2]:
+            # the same labeled markers at the same places as before: one gather of their bytes
+            # (bytes operations only: cold, at 360 Hz, each numpy call costs tens of microseconds)
+            padded = packet + _PAD
+            rows = bytearray(b"".join(g[3](padded)))
+            flags = bytes(g[4](padded)).translate(_ODD)  # 1 where the occluded bit is set
+            i = flags.find(1)
+            while i >= 0:
+                rows[12 * i : 12 * i + 12] = _NAN3
+                i = flags.find(1, i + 1)
+            buf = np.frombuffer(rows, nn.VEC3_DTYPE)
+            if g[5]:
+                self.counters["unnamed"] += g[5]
+            if g[6]:
+                self.need_definitions = True
+            if g[7] and (_INF in rows or _MINUS_INF in rows) and np.isinf(buf).any():
+                raise nn.MalformedPacket(f"frame {frame.frame_number}: infinite labeled marker position")
+            return self._frames(frame, recv_s, buf)
         # every labeled performer's rows in one buffer: row = base[model] + marker id - 1
         buf = np.full((self._n_rows, 3), np.nan, dtype=np.float32)
         if len(lm):
-            ids = lm.ids.astype(np.int64)
-            models, marker = ids >> 16, ids & 0xFFFF
-            base = self._base[models]
-            ok = (base >= 0) & (marker >= 1) & (marker <= self._limit[models])
-            rows = base[ok] + marker[ok] - 1
-            buf[rows] = lm.positions[ok]
-            buf[rows[lm.occluded[ok]]] = np.nan  # occluded: NaN, whatever position was sent
-            n_ok = len(rows)
-            if n_ok != len(ids):
-                if self._active:  # active markers carry their active id, listed in the rigid body's labels
-                    miss = np.flatnonzero(~ok)
-                    active = self._active
-                    hits = [(i, active[k]) for i, k in zip(miss.tolist(), ids[miss].tolist()) if k in active]
-                    if hits:
-                        idx, act = (np.array(v) for v in zip(*hits))
-                        buf[act] = lm.positions[idx]
-                        buf[act[lm.occluded[idx]]] = np.nan
-                        n_ok += len(hits)
-                self.counters["unnamed"] += int(((base >= 0) & ~ok).sum())
-                if self.definitions is not None and not self._known[models].all():
-                    self.need_definitions = True  # a model the definitions do not name yet
-            if n_ok and np.isinf(buf).any():
+            key = lm.ids.tobytes()
+            if key == self._plan_key:
+                plan = self._plan
+                if layout is not None and self._gather is None:  # twice the same ids: worth a gather plan
+                    self._gather = self._gather_plan(layout.labeled_markers, packet)
+            else:
+                plan = self._place(lm, key)
+                self._gather = None
+            src, rows, idx, act, unnamed, unknown = plan
+            positions, occluded = lm.positions, lm.occluded
+            buf[rows] = positions[src]
+            buf[rows[occluded[src]]] = np.nan  # occluded: NaN, whatever position was sent
+            if idx is not None:
+                buf[act] = positions[idx]
+                buf[act[occluded[idx]]] = np.nan
+            if unnamed:
+                self.counters["unnamed"] += unnamed
+            if unknown:
+                self.need_definitions = True  # a model the definitions do not name yet
+            if (len(rows) or idx is not None) and np.isinf(buf).any():
                 raise nn.MalformedPacket(f"frame {frame.frame_number}: infinite labeled marker position")
+        return self._frames(frame, recv_s, buf)
+
+    def _frames(self, frame: nn.FrameOfData, recv_s: float, buf: np.ndarray) -> list[NatNetFrame]:
+        """One `NatNetFrame` per performer: the labeled ones' rows of `buf`, then the marker set ones."""
         clock = self.server_info.clock_hz if self.server_info and self.server_info.clock_hz else 0
         number, t_s = frame.frame_number, float(frame.timestamp_s)
         out = []
-        for lay, first, n in self._spans:
-            self._stream(lay)
+        for lay, first, n in self._spans:  # their streams are current (definitions, fallback, frame rate)
             out.append(NatNetFrame(number, t_s, recv_s, buf[first : first + n], lay.name, frame, clock))
         if frame.marker_sets:
             for ms in frame.marker_sets:
@@ -372,7 +479,6 @@ class NatNetSession:
                 pos[:k] = ms.positions[:k]
                 if np.isinf(pos).any():
                     raise nn.MalformedPacket(f"frame {number}: infinite position in marker set {ms.name!r}")
-                self._stream(lay)
                 out.append(NatNetFrame(number, t_s, recv_s, pos, lay.name, frame, clock))
         return out
 
@@ -467,6 +573,7 @@ class NatNetDriver(LiveDriver):
         self._data: socket.socket | None = None
         self._next_keepalive = self._next_rejoin = self._next_defs = 0.0
         self._held_overflow = 0
+        self._copied: tuple[int, ...] = ()
         self.start()
 
     # ------------------------------------------------------------------------------------------ sockets
@@ -565,17 +672,22 @@ class NatNetDriver(LiveDriver):
         self._emit(frames)
 
     def _emit(self, frames: list[NatNetFrame]) -> None:
-        s = self.session.counters
-        for key in ("malformed", "dropped", "duplicates", "rewinds", "unnamed"):
-            self.counters[key] = s[key]
-        if s["overflow"] != self._held_overflow:  # frames dropped while waiting for the definitions
-            self.counters["overflow"] += s["overflow"] - self._held_overflow
-            self._held_overflow = s["overflow"]
-        self.streams = self.session.streams  # before the frames that need it
+        session = self.session
+        s = session.counters
+        seen = _COPIED(s)
+        if seen != self._copied:  # the counters are copied only when one changed
+            self._copied = seen
+            for key, value in zip(_COPIED_KEYS, seen):
+                self.counters[key] = value
+            if s["overflow"] != self._held_overflow:  # frames dropped while waiting for the definitions
+                self.counters["overflow"] += s["overflow"] - self._held_overflow
+                self._held_overflow = s["overflow"]
+        if self.streams is not session.streams:
+            self.streams = session.streams  # before the frames that need it
         for f in frames:
             self._deliver(f)
-        if self.session.last_error:
-            self.last_error = self.session.last_error
+        if session.last_error:
+            self.last_error = session.last_error
 
     def _tick(self, now_s: float) -> None:
         if self.mode == "unicast" and now_s >= self._next_keepalive:

@@ -30,6 +30,7 @@ bounds it), so one changed record does not cost the names of all the others.
 
 from __future__ import annotations
 
+import operator
 import socket
 import struct
 from dataclasses import dataclass, field
@@ -117,6 +118,8 @@ _QUAT = struct.Struct("<4f")
 _VERSION = struct.Struct("<4B")
 _SUFFIX3 = struct.Struct("<IIdQQQ")
 _PRECISION = struct.Struct("<II")
+_TAIL = struct.Struct("<IIdQQQh")  # suffix and params (no precision stamp): FrameLayout's one read
+_TAIL_PRECISION = struct.Struct("<IIdQQQIIh")
 _NAME_BYTES = 256
 
 # One record of the fixed-size arrays (packed, little-endian).
@@ -467,6 +470,19 @@ def timecode_string(timecode: int, subframe: int) -> str:
 # ------------------------------------------------------------------------------------------------ decoding
 
 
+def _records(raw: bytes, dtype: np.dtype, n: int, start: int, stride: int) -> np.ndarray:
+    """`n` records of `dtype` at `start`, `stride` bytes apart (a newer version may have widened them)."""
+    if stride == dtype.itemsize:
+        return np.frombuffer(raw, dtype, n, start)
+    # A newer version made the records longer: read the fields we know at the stated stride.
+    if dtype.names is None:
+        wide = np.dtype({"names": ["v"], "formats": [dtype], "offsets": [0], "itemsize": stride})
+        return np.frombuffer(raw, wide, n, start)["v"]
+    wide = np.dtype({"names": list(dtype.names), "formats": [dtype.fields[k][0] for k in dtype.names],
+                     "offsets": [dtype.fields[k][1] for k in dtype.names], "itemsize": stride})
+    return np.frombuffer(raw, wide, n, start)
+
+
 class _Cursor:
     """Bounds-checked reads from ``raw[pos:end]``; every overrun is a `MalformedPacket` naming the section."""
 
@@ -512,16 +528,7 @@ class _Cursor:
 
     def records(self, dtype: np.dtype, n: int, what: str, stride: int | None = None) -> np.ndarray:
         stride = dtype.itemsize if stride is None else stride
-        start = self.take(n * stride, what)
-        if stride == dtype.itemsize:
-            return np.frombuffer(self.raw, dtype, n, start)
-        # A newer version made the records longer: read the fields we know at the stated stride.
-        if dtype.names is None:
-            wide = np.dtype({"names": ["v"], "formats": [dtype], "offsets": [0], "itemsize": stride})
-            return np.frombuffer(self.raw, wide, n, start)["v"]
-        wide = np.dtype({"names": list(dtype.names), "formats": [dtype.fields[k][0] for k in dtype.names],
-                         "offsets": [dtype.fields[k][1] for k in dtype.names], "itemsize": stride})
-        return np.frombuffer(self.raw, wide, n, start)
+        return _records(self.raw, dtype, n, self.take(n * stride, what), stride)
 
     def section(self, what: str, sized: bool) -> tuple[int, int | None]:
         """Read a count and (from 4.1) its byte size; return (count, end offset of the section or None)."""
@@ -604,6 +611,122 @@ def decode_frame(packet: bytes, version: Version) -> FrameOfData:
     if message_id != MessageId.FRAME_OF_DATA:
         raise MalformedPacket(f"expected a frame of data (id 7), got message id {message_id}")
     return _frame(packet, 4, len(packet), check_version(version))
+
+
+class FrameLayout:
+    """Where everything sits in frames of data laid out as one learned frame: a fast path for the live reader.
+
+    `FrameLayout.learn(packet, version)` walks a frame of data and keeps the offsets of its sections and the
+    bytes that fix them (header, every count and 4.1 byte size, the marker set names). `decode(packet)` reads a
+    packet of the same length whose fixing bytes are equal, at those offsets, into the very `FrameOfData` that
+    `decode_frame` gives (every check of the general decoder depends only on those bytes and the length); any
+    other packet gives None, and the general decoder decides. Frames with skeletons, assets, force plates or
+    devices are not learned (None).
+
+    Examples:
+        >>> frame = FrameOfData(5, (), np.zeros((0, 3), np.float32), RigidBodies(np.zeros(0, RIGID_BODY_DTYPE)),
+        ...                     (), (), Markers(np.zeros(2, MARKER_DTYPE)), (), (), 0, 0, 1.5, 0, 0, 0)
+        >>> layout = FrameLayout.learn(encode_frame(frame, Version(4, 1)), Version(4, 1))
+        >>> layout.decode(encode_frame(frame, Version(4, 1))).timestamp_s
+        1.5
+        >>> layout.decode(encode_frame(frame, Version(3, 0))) is None
+        True
+    """
+
+    __slots__ = ("version", "n_bytes", "_fixed", "_expected", "_sets", "_legacy", "_rigid", "_labeled",
+                 "_tail", "_tail_at", "_empty")
+
+    @classmethod
+    def learn(cls, packet: bytes, version: Version) -> FrameLayout | None:
+        """The layout of `packet` (a frame of data in `version`), or None when it has sections not learned."""
+        try:
+            return cls._walk(bytes(packet), check_version(version))
+        except MalformedPacket:
+            return None
+
+    @classmethod
+    def _walk(cls, raw: bytes, version: Version) -> FrameLayout | None:
+        message_id, _ = split_header(raw)
+        if message_id != MessageId.FRAME_OF_DATA:
+            return None
+        c = _Cursor(raw, 4, len(raw), "frame of data")
+        sized = version >= (4, 1)
+        fixed = [(0, 4)]
+
+        def section(what: str) -> tuple[int, int | None]:
+            start = c.pos
+            n, stop = c.section(what, sized)
+            fixed.append((start, c.pos))
+            return n, stop
+
+        def table(what: str, item: int) -> tuple[int, int, int]:
+            n, stop = section(what)
+            stride = _stride(n, c.pos, stop, item, what, c) or item
+            out = (n, c.take(n * stride, what), stride)
+            c.close_section(what, stop)
+            return out
+
+        c.take(4, "frame number")
+        n, stop = section("marker sets")
+        sets = []
+        for _ in range(n):
+            start = c.pos
+            name = c.cstr("marker set name")
+            k = c.count("markers of set", 12)
+            fixed.append((start, c.pos))
+            sets.append((name, k, c.take(12 * k, "markers of set")))
+        c.close_section("marker sets", stop)
+        legacy = table("legacy markers", 12)
+        rigid = table("rigid bodies", 38)
+        for what in ("skeletons",) + (("assets",) if sized else ()):
+            n, stop = section(what)
+            if n:
+                return None
+            c.close_section(what, stop)
+        labeled = table("labeled markers", 26)
+        for what in ("force plates", "devices"):
+            n, stop = section(what)
+            if n:
+                return None
+            c.close_section(what, stop)
+        suffix = c.take(_SUFFIX3.size, "frame suffix")
+        precision = None
+        if version >= (4, 1) or (version >= (4, 0) and c.end - c.pos >= 10):
+            precision = c.take(_PRECISION.size, "precision timestamp")
+        c.take(_I16.size, "frame params")
+        self = cls.__new__(cls)
+        self.version, self.n_bytes = version, len(raw)
+        offsets = [i for a, b in fixed for i in range(a, b)]
+        self._fixed = operator.itemgetter(*offsets)
+        self._expected = self._fixed(raw)
+        self._sets, self._legacy, self._rigid, self._labeled = tuple(sets), legacy, rigid, labeled
+        self._tail_at = suffix  # suffix, precision stamp (if read) and params follow each other
+        self._tail = _TAIL_PRECISION if precision is not None else _TAIL
+        # a section without records is the same empty (read-only) array in every frame
+        self._empty = (np.frombuffer(raw, VEC3_DTYPE, 0, legacy[1]) if legacy[0] == 0 else None,
+                       RigidBodies(np.frombuffer(raw, RIGID_BODY_DTYPE, 0, rigid[1])) if rigid[0] == 0 else None)
+        return self
+
+    @property
+    def labeled_markers(self) -> tuple[int, int, int]:
+        """(count, offset of the first record in the packet, record stride) of the labeled markers."""
+        return self._labeled
+
+    def decode(self, packet: bytes) -> FrameOfData | None:
+        """The frame of data in `packet` if it has this layout, else None."""
+        if len(packet) != self.n_bytes or self._fixed(packet) != self._expected:
+            return None
+        marker_sets = tuple(MarkerSet(name, np.frombuffer(packet, VEC3_DTYPE, k, at)) for name, k, at in self._sets)
+        legacy, rigid = self._empty
+        if legacy is None:
+            legacy = _records(packet, VEC3_DTYPE, *self._legacy)
+        if rigid is None:
+            rigid = RigidBodies(_records(packet, RIGID_BODY_DTYPE, *self._rigid))
+        labeled = Markers(_records(packet, MARKER_DTYPE, *self._labeled))
+        tail = self._tail.unpack_from(packet, self._tail_at)
+        if len(tail) == 7:
+            tail = tail[:6] + (0, 0) + tail[6:]
+        return FrameOfData(_U32.unpack_from(packet, 4)[0], marker_sets, legacy, rigid, (), (), labeled, (), (), *tail)
 
 
 def detect_frame_version(packet: bytes) -> Version:

@@ -798,7 +798,7 @@ def test_doctests():
 
     from livelaban.drivers import natnet, natnet_protocol
 
-    for module, n in ((natnet_protocol, 5), (natnet, 2)):
+    for module, n in ((natnet_protocol, 9), (natnet, 2)):
         result = doctest.testmod(module)
         assert result.failed == 0 and result.attempted == n
 
