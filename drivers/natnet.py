@@ -389,7 +389,7 @@ class NatNetSession:
         path keeps its order of assignment)."""
         src, rows, idx, act, unnamed, unknown = self._plan
         placed = np.concatenate([rows, act]) if idx is not None else rows
-        if len(np.unique(placed)) != len(placed) or not self._n_rows:
+        if len(set(placed.tolist())) != len(placed) or not self._n_rows:
             return None
         record = np.full(self._n_rows, -1, np.int64)
         record[rows] = src
