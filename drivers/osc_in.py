@@ -23,6 +23,7 @@ heard again; after a silence (watchdog) the partial frame is dropped and the soc
 from __future__ import annotations
 
 import math
+import operator
 import select
 import socket
 import time
@@ -260,14 +261,18 @@ class MarkerAssembler(OscAssembler):
             self.streams[performer] = StreamInfo(performer, tuple(pending), 0.0, self.up_axis, self.source)
         self._last_index[performer] = number
         positions = np.full((len(rows), 3), np.nan, dtype=np.float32)
-        with np.errstate(over="ignore"):
-            if given is not None:
-                positions[given[0]] = np.array(given[1], dtype=np.float32).T
-            elif pending:
-                positions[[rows[name] for name in pending]] = list(pending.values())
-            if self.scale != 1.0:
-                positions *= np.float32(self.scale)
-        positions[~np.isfinite(positions).all(axis=1)] = np.nan  # beyond float32: not a position
+        if given is not None and self.scale == 1.0:
+            # float32 arguments, all finite (`_whole_frame` checked): nothing can overflow or need NaN
+            positions[given[0]] = np.array(given[1], dtype=np.float32).T
+        else:
+            with np.errstate(over="ignore"):
+                if given is not None:
+                    positions[given[0]] = np.array(given[1], dtype=np.float32).T
+                elif pending:
+                    positions[[rows[name] for name in pending]] = list(pending.values())
+                if self.scale != 1.0:
+                    positions *= np.float32(self.scale)
+            positions[~np.isfinite(positions).all(axis=1)] = np.nan  # beyond float32: not a position
         self.counters["frames"] += 1
         return Frame(number, float(t_s), float(recv_s), positions, performer)
 
@@ -310,6 +315,9 @@ class OscInDriver(LiveDriver):
         for key in self.session.counters:
             self.counters.setdefault(key, 0)
         self._sock: socket.socket | None = None
+        self._copied_keys = tuple(k for k in self.session.counters if k not in ("frames", "packets"))
+        self._copied = operator.itemgetter(*self._copied_keys)
+        self._seen: tuple[int, ...] = ()
         self.start()
 
     @property
@@ -342,8 +350,12 @@ class OscInDriver(LiveDriver):
                 break
             recv_s = time.monotonic()
             frames = self.session.process(dgram, recv_s)
-            for key, value in self.session.counters.items():
-                if key != "frames":
+            counters = self.session.counters
+            self.counters["packets"] = counters["packets"]
+            seen = self._copied(counters)
+            if seen != self._seen:  # the others are copied only when one changed
+                self._seen = seen
+                for key, value in zip(self._copied_keys, seen):
                     self.counters[key] = value
             if self.session.last_error:
                 self.last_error = self.session.last_error
