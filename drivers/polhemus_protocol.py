@@ -28,6 +28,7 @@ import math
 import re
 import struct
 from dataclasses import dataclass, field
+from operator import itemgetter
 
 from livelaban.drivers.byte_decoder import ByteDecoder
 from livelaban.errors import DriverError
@@ -312,6 +313,107 @@ def decode_ascii_line(line: bytes, out: OutputList) -> StationRecord:
     return _record(values, out, station=station, command=command, error=0 if err == 0x20 else err, tag=tag)
 
 
+def _getter(indices: list[int]):
+    """A function giving `vals[i] for i in indices` as a tuple (also for one index)."""
+    if len(indices) == 1:
+        (i,) = indices
+        return lambda vals: (vals[i],)
+    return itemgetter(*indices)
+
+
+class CycleLayout:
+    """Whole Liberty/Patriot binary cycles read in one struct call: one record per station, stations in order.
+
+    A cycle is taken only when it decodes as `PolhemusDecoder` would decode its records one by one in sync (the
+    header of each station acceptable and its size the output list's, every space there, every float finite)
+    and when it makes one whole frame (`SensorFrames`: all stations, one frame count); `read` stops at the first
+    cycle that does not, leaving it to the general path. The header bytes accepted last are kept, so a stream
+    of unchanged headers is checked with one tuple comparison.
+    """
+
+    def __init__(self, output: OutputList, stations: tuple[int, ...]) -> None:
+        if not output.binary or output.model != "liberty":
+            raise DriverError(f"polhemus: cycles are read for Liberty binary records, not {output.model} "
+                              f"{'binary' if output.binary else 'ASCII'}")
+        stations = tuple(int(s) for s in stations)
+        if not stations or not all(1 <= s <= MAX_STATIONS["liberty"] for s in stations):
+            raise DriverError(f"polhemus: stations must be 1..{MAX_STATIONS['liberty']}, got {stations}")
+        self.output, self.stations = output, stations
+        self.record_bytes = HEADER_BYTES["liberty"] + output.payload_bytes
+        self.cycle_bytes = len(stations) * self.record_bytes
+        per = 1 + len(output._struct.unpack(bytes(output.payload_bytes)))  # header, then the payload's values
+        self._struct = struct.Struct("<" + ("8s" + output._struct.format.lstrip("<")) * len(stations))
+        heads, seps, floats, pos, fields = [], [], [], [], []
+        for r in range(len(stations)):
+            base = r * per + 1
+            heads.append(r * per)
+            seps += [base + k for k, _ in output._seps]
+            lay = []
+            for name, k, n, kind in output._layout:
+                if kind == "f":
+                    floats += range(base + k, base + k + n)
+                lay.append((name, base + k, base + k + n if kind == "f" else None))
+                if name == "position":
+                    pos += range(base + k, base + k + n)
+            fields.append(tuple(lay))
+        self._heads = _getter(heads)
+        self._seps = _getter(seps) if seps else (lambda vals: ())
+        self._sep_values = tuple(e for _ in stations for _, e in output._seps)
+        self._floats = _getter(floats) if floats else (lambda vals: ())
+        self._pos = _getter(pos)
+        self._fields = tuple(fields)
+        names = [name for name, _, _ in fields[0]]
+        self._time = names.index("timestamp_ms") if "timestamp_ms" in names else None
+        self._count = _getter([lay[names.index("frame_count")][1] for lay in fields]) if "frame_count" in names \
+            else None
+        self._known: tuple | None = None  # header bytes accepted last
+        self._bases: tuple = ()  # the record fields those headers give, one dict per station
+
+    def _accept(self, heads: tuple) -> bool:
+        """Headers the general path takes in sync, for these stations in order: remember them."""
+        bases = []
+        for h, station in zip(heads, self.stations):
+            (size,) = struct.unpack_from("<H", h, 6)
+            if h[0:2] not in TAGS or h[2] != station or h[3] not in (COMMAND_CONTINUOUS, COMMAND_SINGLE) \
+                    or size != self.output.payload_bytes:
+                return False
+            base = dict.fromkeys(StationRecord.__dataclass_fields__)
+            base.update(station=station, command=h[3], error=0 if h[4] == 0x20 else h[4], tag=h[0:2])
+            bases.append(base)
+        self._known, self._bases = heads, tuple(bases)
+        return True
+
+    def read(self, data: bytes) -> list[tuple]:
+        """The whole cycles at the start of `data`, up to the first that the general path must see: for each,
+        (records, positions: 3 per station in device units, timestamp_ms or None, frame count or None)."""
+        out = []
+        unpack, size = self._struct.unpack_from, self.cycle_bytes
+        for off in range(0, len(data) - size + 1, size):
+            vals = unpack(data, off)
+            heads = self._heads(vals)
+            if heads != self._known and not self._accept(heads):
+                break
+            if self._seps(vals) != self._sep_values or not math.isfinite(sum(self._floats(vals))):
+                break
+            number = None
+            if self._count is not None:
+                counts = self._count(vals)
+                number = counts[0]
+                if counts.count(number) != len(counts):
+                    break
+            records = []
+            for base, lay in zip(self._bases, self._fields):
+                rec = object.__new__(StationRecord)  # a frozen dataclass: fill its fields as __init__ would
+                d = rec.__dict__
+                d.update(base)
+                for name, a, b in lay:
+                    d[name] = vals[a] if b is None else vals[a:b]
+                records.append(rec)
+            t_ms = records[0].timestamp_ms if self._time is not None else None
+            out.append((tuple(records), self._pos(vals), t_ms, number))
+        return out
+
+
 def _liberty_start(buf: bytearray, i: int) -> bool:
     return bytes(buf[i : i + 2]) in TAGS
 
@@ -355,6 +457,17 @@ class PolhemusDecoder(ByteDecoder):
         if self.output.model == "fastrak":
             return self._feed_fastrak()
         return self._feed_liberty()
+
+    def feed_cycles(self, data: bytes, layout: CycleLayout) -> tuple[list[tuple], bytes]:
+        """The fast path for Liberty binary: when in sync with nothing held, the whole cycles at the start of
+        `data` (`CycleLayout.read`), counted as `feed` counts their records; and the bytes left for `feed`."""
+        if not self._trusted or self._buf:
+            return [], data
+        cycles = layout.read(data)
+        if not cycles:
+            return cycles, data
+        self.counters["records"] += len(cycles) * len(layout.stations)
+        return cycles, data[len(cycles) * layout.cycle_bytes:]
 
     def _skip_to(self, i: int, j: int) -> int:
         if j > i:

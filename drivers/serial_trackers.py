@@ -79,6 +79,11 @@ class SensorFrames:
         self._t_s = 0.0
         self._number: int | None = None
 
+    @property
+    def pending(self) -> int:
+        """Sensors of the cycle being gathered that have reported."""
+        return self._seen
+
     def _flush(self) -> tuple:
         if self._seen < len(self.ids):
             self.counters["incomplete"] += 1
@@ -132,19 +137,24 @@ class _Session:
         flip = (1.0, -1.0, -1.0) if self.z_down else (1.0, 1.0, 1.0)
         self._factor = np.array(flip, dtype=np.float64) * metres_per_unit
 
+    def _numbered(self, number: int | None) -> int:
+        """The frame's number (the device's, else a running count); gaps and rewinds counted."""
+        if number is None:
+            number = self._count
+        elif self._last_number is not None:
+            if number > self._last_number + 1:
+                self.counters["dropped"] += number - self._last_number - 1
+            elif number <= self._last_number:
+                self.counters["rewinds"] += 1
+        self._last_number = number
+        self._count += 1
+        return number
+
     def _emit(self, cycles: list[tuple], recv_s: float) -> list[TrackerFrame]:
         """Rows in device units -> metres, numbered, counted; one `TrackerFrame` per cycle."""
         out = []
         for pos, recs, t_s, number in cycles:
-            if number is None:
-                number = self._count
-            elif self._last_number is not None:
-                if number > self._last_number + 1:
-                    self.counters["dropped"] += number - self._last_number - 1
-                elif number <= self._last_number:
-                    self.counters["rewinds"] += 1
-            self._last_number = number
-            self._count += 1
+            number = self._numbered(number)
             p = (pos * self._factor).astype(np.float32)
             out.append(TrackerFrame(int(number), float(t_s), recv_s, p, self.performer, recs))
         return out
@@ -260,6 +270,8 @@ class PolhemusSession(_Session):
                          rate_hz=rate_hz, source=source, stream=stream, settle_s=settle_s)
         self.model, self.binary, self.centimetres, self.init_s = model, bool(binary), bool(centimetres), float(init_s)
         self.decoder = ph.PolhemusDecoder(self.output)
+        # Liberty binary: whole cycles of unchanged headers skip the record-by-record path (`feed`).
+        self._cycles = ph.CycleLayout(self.output, self.ids) if binary and model == "liberty" else None
         self.scale = CM_M if centimetres else INCH_M
         self._set_scale(self.scale)
         self.tag: bytes | None = None
@@ -301,14 +313,35 @@ class PolhemusSession(_Session):
         link.write(ph.SINGLE)
 
     def feed(self, data: bytes, recv_s: float) -> list[TrackerFrame]:
+        frames: list[TrackerFrame] = []
+        if self._cycles is not None and not self.frames.pending:
+            whole, data = self.decoder.feed_cycles(data, self._cycles)
+            if whole:
+                frames = self._emit_whole(whole, recv_s)
+            if not data:
+                return frames
         cycles: list[tuple] = []
         for rec in self.decoder.feed(data):
             t_s = rec.timestamp_ms / 1000.0 if rec.timestamp_ms is not None else recv_s
             cycles.extend(self.frames.add(rec.station, rec.position, rec, t_s, rec.frame_count))
-        return self._emit(cycles, recv_s)
+        return frames + self._emit(cycles, recv_s) if frames else self._emit(cycles, recv_s)
+
+    def _emit_whole(self, whole: list[tuple], recv_s: float) -> list[TrackerFrame]:
+        """`_emit` for the whole cycles of `CycleLayout.read`: the positions of all of them in one array."""
+        n = len(self.ids)
+        flat = whole[0][1] if len(whole) == 1 else [v for _, pos, _, _ in whole for v in pos]
+        p = (np.array(flat, dtype=np.float64).reshape(len(whole), n, 3) * self._factor).astype(np.float32)
+        out = []
+        for k, (recs, _, t_ms, number) in enumerate(whole):
+            t_s = t_ms / 1000.0 if t_ms is not None else recv_s
+            out.append(TrackerFrame(int(self._numbered(number)), float(t_s), recv_s, p[k], self.performer, recs))
+        return out
 
 
 # --------------------------------------------------------------------------------------------- the driver
+
+
+_OWN_COUNTERS = ("frames", "reconnects", "overflow", "watchdog")  # the live driver's, never the session's
 
 
 class TrackerDriver(LiveDriver):
@@ -322,6 +355,10 @@ class TrackerDriver(LiveDriver):
         self.streams = {session.performer: session.info}
         self._link = None
         self._last_request = 0.0
+        # The session's counters (decoder, session, frame assembly, as `all_counters` merges them) and the
+        # values copied last.
+        self._counter_sources = [(c, {}) for c in (session.decoder.counters, session.counters,
+                                                   session.frames.counters)]
 
     def _connect(self):
         raise NotImplementedError
@@ -353,10 +390,13 @@ class TrackerDriver(LiveDriver):
             self._deliver(f)
         if frames:
             self._alive(now)
-        c = self.session.all_counters()
-        for key, value in c.items():
-            if key not in ("frames", "reconnects", "overflow", "watchdog"):
-                self.counters[key] = value
+        for src, seen in self._counter_sources:  # copied only when one changed (dict comparison: one C call)
+            if src != seen:
+                for key, value in src.items():
+                    if key not in _OWN_COUNTERS:
+                        self.counters[key] = value
+                seen.clear()
+                seen.update(src)
         self.last_error = self.session.decoder.last_error or self.last_error
         if not self.session.stream and (frames or now - self._last_request > self.request_s):
             self.session.request(link)
