@@ -181,6 +181,9 @@ def server(script):
     s.close()
 
 
+# 1 s of frames: the first stream runs on until the client's stop arrives (later on a loaded machine), and
+# the second one starts where it stopped, so both need room for their 20 frames beyond that overshoot.
+@pytest.mark.parametrize("script", [srv.make_script(n_frames=200, n_markers=6)])
 def test_server_speaks_rt_to_the_official_qtm_rt_client(server, script):
     """The independent client connects, sets the version, reads parameters and streams every frame."""
 
