@@ -153,17 +153,22 @@ def _stream(records: list[dict], stations: int) -> bytes:
     return bytes(out)
 
 
-@settings(max_examples=200, deadline=None)
-@given(records=st.lists(RECORD, min_size=1, max_size=40), stations=st.integers(1, 3),
-       cuts=st.lists(st.integers(0, 2500), max_size=12))
-def test_fast_path_equals_general_path_on_damaged_streams(records, stations, cuts):
-    data = _stream(records, stations)
+def _split(data: bytes, cuts) -> list[bytes]:
+    """`data` cut at the offsets `cuts` (clipped to its length), as reads might deliver it."""
     bounds = sorted(set(min(len(data), c) for c in cuts)) + [len(data)]
     chunks, last = [], 0
     for c in bounds:
         chunks.append(data[last:c])
         last = c
-    _same(chunks, stations=stations)
+    return chunks
+
+
+@settings(max_examples=200, deadline=None)
+@given(records=st.lists(RECORD, min_size=1, max_size=40), stations=st.integers(1, 3),
+       cuts=st.lists(st.integers(0, 2500), max_size=12))
+def test_fast_path_equals_general_path_on_damaged_streams(records, stations, cuts):
+    data = _stream(records, stations)
+    _same(_split(data, cuts), stations=stations)
     _same([data], stations=stations)
 
 
@@ -172,9 +177,4 @@ def test_fast_path_equals_general_path_on_damaged_streams(records, stations, cut
 def test_fast_path_equals_general_path_on_random_bytes(data, stations, cuts):
     clean = b"".join(_emulated(3, stations, (2, 7, 8, 9, 0), b"LY", True))
     for stream in (data, clean + data + clean, clean + data[:45] + clean):
-        bounds = sorted(set(min(len(stream), c) for c in cuts)) + [len(stream)]
-        chunks, last = [], 0
-        for c in bounds:
-            chunks.append(stream[last:c])
-            last = c
-        _same(chunks, stations=stations)
+        _same(_split(stream, cuts), stations=stations)
