@@ -108,10 +108,7 @@ class Segmenter:
             frames = np.fromiter((v[0] for v in scored.votes), np.int64, len(scored.votes))
             weights = np.fromiter((v[1] for v in scored.votes), np.float64, len(scored.votes))
             is_end = frames == scored.end
-            if self.start_weight != 1.0:
-                self.histogram.add_many(frames, np.where(is_end, weights, weights * self.start_weight))
-            else:
-                self.histogram.add_many(frames, weights)
+            self.histogram.add_many(frames, np.where(is_end, weights, weights * self.start_weight))
             if self.provisional_picker is not None and is_end.any():
                 self.end_histogram.add_many(frames[is_end], weights[is_end])
         if len(scored.starts):

@@ -483,24 +483,16 @@ def report_tables(report: dict) -> str:
     acc = report["accuracy"]
     rows = [*FACTORS, "average"]
     pct = lambda v: f"{100 * v:.1f} %"  # noqa: E731
-    out = [
-        "| factor | static, training | static, held-out | variant, training | variant, held-out |",
-        "|---|---|---|---|---|",
-    ]
-    for r in rows:
-        a = acc[r]
-        out.append(f"| {r} | {pct(a['static_train'])} | {pct(a['static_test'])} | {pct(a['variant_train'])} | "
-                   f"{pct(a['variant_test'])} |")
-    out += [
-        "",
-        "| factor | static, held-out exact | static, held-out ±5 | variant, held-out exact | variant, held-out ±5 "
-        "| variant ±5, own takes only |",
-        "|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        a = acc[r]
-        out.append(f"| {r} | {pct(a['static_test'])} | {pct(a['static_test_perturbed'])} | {pct(a['variant_test'])} | "
-                   f"{pct(a['variant_test_perturbed'])} | {pct(a['own_variant_test_perturbed'])} |")
+    def accuracy_table(heads: list[str], keys: list[str]) -> list[str]:
+        lines = ["| factor | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
+        return lines + [f"| {r} | " + " | ".join(pct(acc[r][k]) for k in keys) + " |" for r in rows]
+
+    out = accuracy_table(["static, training", "static, held-out", "variant, training", "variant, held-out"],
+                         ["static_train", "static_test", "variant_train", "variant_test"])
+    out += [""] + accuracy_table(
+        ["static, held-out exact", "static, held-out ±5", "variant, held-out exact", "variant, held-out ±5",
+         "variant ±5, own takes only"],
+        ["static_test", "static_test_perturbed", "variant_test", "variant_test_perturbed", "own_variant_test_perturbed"])
     out += [
         "",
         "| factor | candidates | inputs (Fig. 4 apex) | after PCA 95 % | hidden units | weight decay | top features |",
