@@ -32,17 +32,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def session_points(seed: int, cfg):
     """The tuning session through the offline references of marker map, resampler and normaliser."""
-    from livelaban.markers import MarkerMap
-    from livelaban.normalize import normalize_offline
-    from livelaban.resample import resample_offline
-    from livelaban.train.session import generate_session, transitions
+    from livelaban.train.session import session_points as points_of, transitions
 
-    rec, strokes = generate_session(seed=seed)
-    mm = MarkerMap.from_names(rec.marker_names)
-    times = np.array([rec.time_of(k) for k in range(rec.n_frames)])
-    pts = resample_offline(times, mm.apply_all(rec.positions), rate_hz=cfg.resample.rate_hz,
-                           max_gap_s=cfg.resample.max_gap_s, source_rate_hz=rec.rate_hz)
-    return normalize_offline(pts, up_axis=rec.up_axis, scale_frames=cfg.normalize.scale_frames), transitions(strokes)
+    points, strokes, _ = points_of(seed, rate_hz=cfg.resample.rate_hz, max_gap_s=cfg.resample.max_gap_s,
+                                   scale_frames=cfg.normalize.scale_frames)
+    return points, transitions(strokes)
 
 
 def all_ratings(points, model, cfg):
@@ -67,11 +61,11 @@ def all_ratings(points, model, cfg):
             np.stack([ratings[k] for k in keys]), n)
 
 
-CONFIDENCES = (0.55, 0.6, 0.65)
+CONFIDENCES = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.55, 0.6)
 START_WEIGHTS = (1.0, 0.5, 0.25, 0.0)  # a segment's start vote, its end vote weighing 1 (the paper: 1)
 LOCATES = ("max", "centroid")
 MIN_GAPS = (0, 20, 30)  # frames; 20 = the shortest candidate segment
-SIZES = {"threshold": (0.5, 1.0, 2.0, 3.0, 4.0, 6.0), "extrema": (2.0, 3.0, 4.0, 6.0, 8.0, 10.0)}  # min_peak, prune
+SIZES = {"threshold": (0.5, 1.0, 2.0, 4.0, 8.0, 16.0), "extrema": (2.0, 4.0, 8.0, 16.0, 32.0, 64.0)}  # min_peak, prune
 KNOBS = {"threshold": "min_peak", "extrema": "prune"}
 F1_SLACK = 0.02  # settings within this of the best mean F1 at ±0.5 s compete on the mean error at ±1 s
 

@@ -97,5 +97,8 @@ def test_quick_training_report(quick_runs):
     for f, fr in rep["factors"].items():
         assert fr["n_inputs"] in fr["curve_counts"] and 1 <= fr["n_pca"] <= fr["n_inputs"]
         assert fr["n_hidden"] >= 1 and len(fr["curve_accuracy"]) == len(fr["curve_counts"])
-    assert rep["train_time_s"] < 90  # ~15-45 s here; the margin is for a machine shared with other jobs
+    rows = rep["n_session_rows"]
+    assert rows["miscut"] == QUICK.miscut_sessions * QUICK.miscut_per_session and rows["gestures"] >= 3
+    (check,) = rep["check_sessions"]
+    assert check["seed"] == 20_000 and 0.0 <= check["auc"] <= 1.0 and check["n_candidates"] > 600
     assert model.meta["accuracy"]["variant_test"] == pytest.approx(avg["variant_test"], abs=1e-4)

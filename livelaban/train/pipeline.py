@@ -16,6 +16,9 @@ Data decisions (documented in docs/model.md):
   per (take, net) in +-`boundary_error` frames (the +-5 of the perturbation check), with fresh features.
 - A shifted boundary is clipped to the frames with complete kinematics (the corpus's 17-27 rest frames
   around each stroke keep every boundary moved by up to +-10 frames inside them).
+- The variant nets also train on `miscut_sessions` generated sessions (`livelaban.train.miscut`): their
+  gestures with their levels, and mis-cut candidates with all outputs 0, so that a wrong cut is rated
+  unconfidently and does not vote. The static net and the selection steps see the corpus's strokes only.
 """
 
 from __future__ import annotations
@@ -28,10 +31,12 @@ import numpy as np
 
 from livelaban.events import FACTORS
 from livelaban.train.export import FactorModel, build_ensemble, numpy_forward, shift_grid
+from livelaban.train import miscut
 from livelaban.train.mlp import MLP, balanced_weights, fit_mlp, one_hot
 from livelaban.train.saliency import ranked_saliency
 
 Progress = Callable[[str, int, int], None]
+SESSION_SEEDS = 10_000  # training sessions: SESSION_SEEDS + 100 * seed + i; held-out check sessions: 2 * ...
 
 
 @dataclass(frozen=True)
@@ -57,6 +62,13 @@ class TrainSettings:
     variant_iter: int = 200
     l2_grid: tuple[float, ...] = (1e-3, 1e-2, 3e-2)
     boundary_error: int = 5  # variant net k trains on its shift plus an error in +-this per boundary (0: the paper)
+    miscut_sessions: int = 8  # sessions whose gestures and mis-cut candidates the variant nets also see (0: the paper)
+    miscut_per_session: int = 120  # mis-cut candidates per session and net
+    miscut_gap: int = 8  # a candidate with an end more than this many frames from every transition is mis-cut
+    miscut_weight: float = 0.3  # the mis-cut rows' total weight, relative to the well-cut rows'
+    miscut_factors: tuple[str, ...] = ("space", "time", "weight", "flow")  # the factors whose nets see them
+    check_sessions: int = 2  # held-out sessions on which the report measures the candidates' confidence AUC
+    session_s: float = 75.0  # length of each of those sessions
     l2: float = 1e-3
     saliency_l2: float = 1e-2
 
@@ -75,6 +87,10 @@ QUICK = TrainSettings(
     max_iter=150,
     variant_iter=60,
     l2_grid=(1e-3,),
+    miscut_sessions=1,
+    miscut_per_session=20,
+    check_sessions=1,
+    session_s=20.0,
 )
 
 
@@ -286,6 +302,60 @@ def _static_predict(mean, scale, comp, net: MLP, x: np.ndarray) -> np.ndarray:
     return np.argmax(net.predict(((x - mean) / scale) @ comp)[0], axis=-1)
 
 
+def _session_rows(s: TrainSettings, seed: int, shifts: np.ndarray, union: np.ndarray):
+    """The variant nets' rows from the training sessions: `x [N, m, F_union]`, labels `[m, 4]`."""
+    from livelaban.train.session import session_points, transitions
+
+    xs, ys = [], []
+    for i in range(s.miscut_sessions):
+        points, strokes, meta = session_points(SESSION_SEEDS + 100 * seed + i, duration_s=s.session_s)
+        x, y = miscut.session_samples(
+            points, transitions(strokes), meta, shifts=shifts, select=union, rng=_rng(seed, 4, i),
+            boundary_error=s.boundary_error, n_miscut=s.miscut_per_session, gap=s.miscut_gap,
+        )
+        xs.append(x)
+        ys.append(y)
+    if not xs:
+        return np.empty((len(shifts), 0, len(union))), np.empty((0, 4), np.int64)
+    return np.concatenate(xs, axis=1), np.concatenate(ys)
+
+
+def _session_weights(labels: np.ndarray, *, n_corpus: int, miscut_weight: float) -> np.ndarray:
+    """Sample weights of one factor's session rows: gestures class-balanced (mean 1, like the corpus's
+    takes); the mis-cut rows together weigh `miscut_weight` times all well-cut rows."""
+    w = np.zeros(len(labels))
+    good = labels != miscut.MISCUT
+    if good.any():
+        w[good] = balanced_weights(labels[good])
+    if (~good).any():
+        w[~good] = miscut_weight * (n_corpus + good.sum()) / (~good).sum()
+    return w
+
+
+def _check_sessions(s: TrainSettings, seed: int, factors: list[FactorModel], shifts: np.ndarray,
+                    union: np.ndarray) -> list[dict]:
+    """On held-out sessions: the AUC of the least-factor confidence, well-cut against mis-cut candidates
+    (`miscut.candidate_auc`), over a seeded sample of candidates rated by the float64 reference."""
+    from livelaban.train.session import session_points, transitions
+
+    out = []
+    m = int(np.abs(shifts).max())
+    for i in range(s.check_sessions):
+        sid = 2 * SESSION_SEEDS + 100 * seed + i
+        points, strokes, meta = session_points(sid, duration_s=s.session_s)
+        t = transitions(strokes)
+        rng = _rng(seed, 5, i)
+        g_s, g_e, _ = miscut.gestures(t, meta, min_len=20, max_len=100)
+        near = rng.integers(-3, 4, size=(2, 4, len(g_s)))  # 4 well-cut candidates per gesture
+        starts = np.concatenate([(g_s + near[0]).ravel(), rng.integers(2 * m + 8, len(points) - 130, 600)])
+        ends = np.concatenate([(g_e + near[1]).ravel(), starts[near[0].size:] + rng.integers(20, 101, 600)])
+        x = np.stack([segment_features(points, starts + ds, ends + de, union) for ds, de in shifts], axis=1)
+        least = (numpy_forward(factors, x) / len(shifts)).max(axis=2).min(axis=1)
+        out.append({"seed": sid, "auc": round(miscut.candidate_auc(least, starts, ends, t), 4),
+                    "n_candidates": int(len(starts))})
+    return out
+
+
 def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = None, settings: TrainSettings | None = None) -> TrainResult:
     """Train the Effort ensemble from the generated corpus; deterministic for a given seed and machine."""
     from livelaban.features import feature_names
@@ -295,7 +365,7 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
     s = settings or (QUICK if quick else FULL)
     clock = time.perf_counter()
     timings: dict[str, float] = {}
-    n_steps = 5 + 4 * 4
+    n_steps = 6 + 4 * 4
     step = 0
 
     def tick(stage: str) -> None:
@@ -364,6 +434,7 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
         ])
     else:
         x_var_train = x_var[train_idx]
+    x_sess, y_sess = _session_rows(s, seed, shifts, union)
     tick("variant features")
     k0 = int(np.flatnonzero((shifts[:, 0] == 0) & (shifts[:, 1] == 0))[0])
 
@@ -376,14 +447,14 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
             x_val=x_pert_all[val_mask][:, cols],
         )
         tick(f"net {f}")
-        x_tr = x_var_train[:, :, cols]
-        z_var = ((x_tr - mean) / scale) @ comp  # [m, N, P]
+        z_var = np.swapaxes(((x_var_train[:, :, cols] - mean) / scale) @ comp, 0, 1)  # [N, m, P]
         init = MLP(*(np.repeat(a, len(shifts), axis=0) for a in (net.w1, net.b1, net.w2, net.b2)))
-        w = balanced_weights(y[train_mask])
-        nets = fit_mlp(
-            np.swapaxes(z_var, 0, 1), one_hot(y[train_mask]), init=init, l2=l2, sample_weight=w,
-            max_iter=s.variant_iter,
-        )
+        w, t = balanced_weights(y[train_mask]), one_hot(y[train_mask])
+        if len(y_sess) and f in s.miscut_factors:
+            z_var = np.concatenate([z_var, ((x_sess[:, :, cols] - mean) / scale) @ comp], axis=1)
+            w_sess = _session_weights(y_sess[:, g], n_corpus=len(w), miscut_weight=s.miscut_weight)
+            w, t = np.concatenate([w, w_sess]), np.concatenate([t, miscut.targets(y_sess[:, g])])
+        nets = fit_mlp(z_var, t, init=init, l2=l2, sample_weight=w, max_iter=s.variant_iter)
         fm = FactorModel(cols, mean, scale, comp, nets)
         factor_models.append(fm)
         tick(f"variants {f}")
@@ -401,6 +472,8 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
         }
         tick(f"evaluate {f}")
     table["average"] = {k: float(np.mean([table[f][k] for f in FACTORS])) for k in table[FACTORS[0]]}
+    check = _check_sessions(s, seed, factor_models, shifts, union)
+    tick("check sessions")
 
     report = {
         "seed": seed,
@@ -418,6 +491,9 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
         "n_features_usable": int(len(usable)),
         "n_features_union": int(len(union)),
         "accuracy": table,
+        "n_session_rows": {"gestures": int(np.sum(y_sess[:, 0] != miscut.MISCUT)) if len(y_sess) else 0,
+                           "miscut": int(np.sum(y_sess[:, 0] == miscut.MISCUT)) if len(y_sess) else 0},
+        "check_sessions": check,
         "factors": {f: asdict(reports[f]) for f in FACTORS},
     }
     accuracy = {k: round(v, 4) for k, v in table["average"].items()}

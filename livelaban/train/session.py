@@ -176,6 +176,25 @@ def transitions(boundaries: list[int]) -> list[int]:
     return [starts[0], *mids, ends[-1]]
 
 
+def session_points(
+    seed: int, *, duration_s: float = 75.0, rate_hz: float = 30.0, max_gap_s: float = 0.2, scale_frames: int = 30
+) -> tuple[np.ndarray, list[int], list[dict]]:
+    """A generated session as the model sees it: model points `[n, 5, 3]` at `rate_hz` through the offline
+    references of marker map, resampler and normaliser (the defaults are `config.yaml`'s), its stroke
+    boundaries [start_1, end_1, ...] and its strokes (`Recording.meta["strokes"]`)."""
+    from livelaban.markers import MarkerMap
+    from livelaban.normalize import normalize_offline
+    from livelaban.resample import resample_offline
+
+    rec, boundaries = generate_session(seed=seed, duration_s=duration_s)
+    mm = MarkerMap.from_names(rec.marker_names)
+    times = np.array([rec.time_of(k) for k in range(rec.n_frames)])
+    pts = resample_offline(times, mm.apply_all(rec.positions), rate_hz=rate_hz, max_gap_s=max_gap_s,
+                           source_rate_hz=rec.rate_hz)
+    points = normalize_offline(pts, up_axis=rec.up_axis, scale_frames=scale_frames)
+    return np.asarray(points), boundaries, rec.meta["strokes"]
+
+
 def _write_frames(path: Path, frames: list[int]) -> None:
     path.write_text("\n".join(["frame,t_s"] + [f"{b},{b / FPS:.6f}" for b in frames]) + "\n")
 
