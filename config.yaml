@@ -45,10 +45,10 @@ scorer:
   vote: hard
   # A segment is properly classified when, for every factor, the winning class's mean rating over the
   # variants is at least this.
-  confidence: 0.55
-  # What a segment's start vote weighs, its end vote weighing 1 (the paper: 1). With the shipped model the
-  # start votes pile up about 12 frames inside the next stroke (docs/decisions.md 10): tuned down.
-  start_weight: 0.25
+  # The shipped model rates a mis-cut candidate with all outputs near 0 (docs/decisions.md 14), so this is low.
+  confidence: 0.2
+  # What a segment's start vote weighs, its end vote weighing 1 (the paper: 1).
+  start_weight: 1.0
 
 peaks:
   # threshold: the paper's pair of dynamic thresholds; extrema: pruned local maxima/minima.
@@ -56,21 +56,21 @@ peaks:
   # Bins in the moving average that makes the dynamic threshold (paper: 100).
   window: 100
   # threshold method: the minimum peak size; the thresholds sit half of it above and below the average.
-  min_peak: 0.5
+  min_peak: 2.0
   # extrema method: consecutive surviving extrema differ in height by at least this.
-  prune: 2.0
+  prune: 32.0
   # Send provisional boundaries (from end votes, 5 frames late) before the final ones.
   provisional: true
   # The provisional picker sees only end votes (1 / (1 + start_weight) of the final height): its min_peak
   # and prune are the ones above times this.
-  provisional_scale: 0.8
+  provisional_scale: 0.5
   # Where a peak's boundary sits: max (the paper's: its highest bin) or centroid (the centre of mass of
   # the peak's bins above its floor, at most window / 2 bins from the maximum).
   locate: centroid
   # Boundaries closer than this many frames are merged, the higher staying (0: off); adds min_gap - 1
   # frames of lag. confidence, start_weight, min_peak, prune, provisional_scale, locate and min_gap: chosen
   # by `python bench/tune_segmenter.py` (seeds 1-4, not the demo).
-  min_gap: 20
+  min_gap: 30
 
 osc:
   # Where events go: udp://host:port or tcp://host:port, one or more.

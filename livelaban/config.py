@@ -53,20 +53,20 @@ class ScorerConfig:
     max_len: int = 100
     max_shift: int = 5
     vote: Literal["hard", "soft"] = "hard"
-    confidence: float = 0.55
-    start_weight: float = 0.25
+    confidence: float = 0.2
+    start_weight: float = 1.0
 
 
 @dataclass(frozen=True)
 class PeaksConfig:
     method: Literal["threshold", "extrema"] = "threshold"
     window: int = 100
-    min_peak: float = 0.5
-    prune: float = 2.0
+    min_peak: float = 2.0
+    prune: float = 32.0
     provisional: bool = True
-    provisional_scale: float = 0.8
+    provisional_scale: float = 0.5
     locate: Literal["max", "centroid"] = "centroid"
-    min_gap: int = 20
+    min_gap: int = 30
 
 
 @dataclass(frozen=True)

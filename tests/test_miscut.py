@@ -67,3 +67,23 @@ def test_session_samples_are_seeded(session):
     b = miscut.session_samples(points, t, meta, rng=np.random.default_rng(1), **kw)
     c = miscut.session_samples(points, t, meta, rng=np.random.default_rng(2), **kw)
     assert np.array_equal(a[0], b[0]) and not np.array_equal(a[0], c[0])
+
+
+def test_the_shipped_model_rates_mis_cut_candidates_less_confidently():
+    """On a session it never saw, well-cut candidates (both ends within 3 frames of consecutive transitions)
+    outrank mis-cut ones (an end more than 8 frames from every transition) in least-factor confidence (0.83
+    here); the model trained on whole strokes alone scored 0.51 on these candidates, chance level."""
+    from livelaban.effort import EffortModel
+
+    model = EffortModel.load()
+    points, strokes, meta = session_points(20_003, duration_s=30.0)
+    t = transitions(strokes)
+    rng = np.random.default_rng(0)
+    g_s, g_e, _ = miscut.gestures(t, meta, min_len=20, max_len=100)
+    near = rng.integers(-3, 4, size=(2, 3, len(g_s)))
+    starts = np.concatenate([(g_s + near[0]).ravel(), rng.integers(20, len(points) - 130, 150)])
+    ends = np.concatenate([(g_e + near[1]).ravel(), starts[near[0].size:] + rng.integers(20, 101, 150)])
+    x = np.stack([segment_features(points, starts + ds, ends + de, model.feature_index) for ds, de in model.shifts],
+                 axis=1).astype(np.float32)
+    least = (model.rate(x) / model.n_variants).max(axis=2).min(axis=1)
+    assert miscut.candidate_auc(least, starts, ends, t) > 0.75

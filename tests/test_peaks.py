@@ -309,7 +309,7 @@ def test_pickers_from_config():
 
     final, prov = make_pickers(config_from_dict({"peaks": {"min_peak": 20.0, "min_gap": 0}}).peaks)
     assert isinstance(final, ThresholdPicker) and (final.window, final.min_peak, final.lag) == (100, 20.0, 50)
-    assert isinstance(prov, ThresholdPicker) and prov.min_peak == 16.0  # provisional_scale 0.8
+    assert isinstance(prov, ThresholdPicker) and prov.min_peak == 10.0  # provisional_scale 0.5
     assert final.locate == prov.locate == "centroid"  # the default
     final, _ = make_pickers(config_from_dict({"peaks": {"min_peak": 20.0, "min_gap": 20}}).peaks)
     assert final.picker.min_peak == 20.0 and final.lag == 50 + 19
@@ -482,7 +482,7 @@ def test_offline_peaks_follows_the_config():
                                       "min_gap": 20}}).peaks
     final, prov = make_pickers(cfg)
     assert isinstance(final, SpacedPicker) and isinstance(prov, SpacedPicker)
-    assert (final.picker.prune, prov.picker.prune, final.picker.reach, final.lag) == (10.0, 8.0, 50, 20)
+    assert (final.picker.prune, prov.picker.prune, final.picker.reach, final.lag) == (10.0, 5.0, 50, 20)
     hist = TWO_CLOSE
     assert offline_peaks(hist, cfg) == spaced_peaks(
         extrema_peaks(hist, prune=10.0, locate="centroid"), min_gap=20)
