@@ -102,3 +102,12 @@ def test_quick_training_report(quick_runs):
     (check,) = rep["check_sessions"]
     assert check["seed"] == 20_000 and 0.0 <= check["auc"] <= 1.0 and check["n_candidates"] > 600
     assert model.meta["accuracy"]["variant_test"] == pytest.approx(avg["variant_test"], abs=1e-4)
+
+
+def test_training_refuses_an_unknown_mis_cut_factor():
+    from dataclasses import replace
+
+    from livelaban.train.pipeline import train
+
+    with pytest.raises(ValueError, match=r"miscut_factors must name factors .* got \('spce',\)"):
+        train(settings=replace(QUICK, miscut_factors=("spce",)))

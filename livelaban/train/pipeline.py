@@ -30,13 +30,13 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from livelaban.events import FACTORS
-from livelaban.train.export import FactorModel, build_ensemble, numpy_forward, shift_grid
 from livelaban.train import miscut
+from livelaban.train.export import FactorModel, build_ensemble, numpy_forward, shift_grid
 from livelaban.train.mlp import MLP, balanced_weights, fit_mlp, one_hot
 from livelaban.train.saliency import ranked_saliency
 
 Progress = Callable[[str, int, int], None]
-SESSION_SEEDS = 10_000  # training sessions: SESSION_SEEDS + 100 * seed + i; held-out check sessions: 2 * ...
+SESSION_SEEDS = 10_000  # training session i: SESSION_SEEDS + 100 * seed + i; check session i: 2 * SESSION_SEEDS + ...
 
 
 @dataclass(frozen=True)
@@ -363,6 +363,8 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
     from livelaban.train.corpus import generate_corpus
 
     s = settings or (QUICK if quick else FULL)
+    if not set(s.miscut_factors) <= set(FACTORS):
+        raise ValueError(f"miscut_factors must name factors of {FACTORS}, got {s.miscut_factors!r}")
     clock = time.perf_counter()
     timings: dict[str, float] = {}
     n_steps = 6 + 4 * 4
