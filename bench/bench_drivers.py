@@ -40,6 +40,7 @@ priority against ordinary senders (docs/drivers.md, "Latency: what the p99 is ma
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import multiprocessing as mp
 import os
@@ -325,33 +326,49 @@ def decode_trackers(seconds: float) -> list[Row]:
 
 
 def _liberty(path: str, seconds: float, sent_q, opened) -> None:
-    """A Liberty with 4 stations at 240 Hz on the far end of the pty; the time each frame was written."""
+    """A Liberty with 4 stations at 240 Hz on the far end of the pty; the time each frame was written.
+
+    While it streams it sleeps until the next cycle is due or a command comes, as a device would: polling its
+    port every 0.5 ms (as it did until this was measured) woke it 2000 times a second on the 2 cores the driver
+    shares, and copied a set of every frame sent at each wake (docs/drivers.md, serial, "Performance")."""
     _ordinary_priority()
     from emulators import PolhemusCore
 
-    core = PolhemusCore(stations=4, rate_hz=240.0)
+    rate_hz = 240.0
+    core = PolhemusCore(stations=4, rate_hz=rate_hz)
     fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
     opened.set()
     sent_at: dict[int, float] = {}
     end, give_up = None, time.monotonic() + seconds + 30.0  # the driver never came: stop anyway
+    started_s, streamed = None, 0  # continuous output began at started_s: cycle k is due at started_s + k / rate
     try:
-        while time.monotonic() < (give_up if end is None else end):
-            ready, _, _ = select.select([fd], [], [], 0.0005)
+        while (now := time.monotonic()) < (give_up if end is None else end):
+            wait = 0.0005 if started_s is None else min(0.05, max(0.0, started_s + streamed / rate_hz - now))
+            ready, _, _ = select.select([fd], [], [], wait)
             if ready:
                 try:
-                    core.receive(os.read(fd, 4096), time.monotonic())
+                    data = os.read(fd, 4096)
+                    now = time.monotonic()
+                    core.receive(data, now)
                 except BlockingIOError:
                     pass
-            known = set(core.sent)
+                if core.streaming and started_s is None:
+                    started_s, streamed = now, 0
+                elif not core.streaming:
+                    started_s = None
+            n_sent = len(core.sent)
             out = core.tick(time.monotonic())
+            now = time.monotonic()  # the send: taken before the write, which may let the driver's side run first
             while out:
                 try:
                     out = out[os.write(fd, out):]
                 except BlockingIOError:
                     time.sleep(0.0002)
-            now = time.monotonic()
-            for k in set(core.sent) - known:
+            new = len(core.sent) - n_sent  # the frames just written: the last ones of `sent`, in order
+            for k in itertools.islice(reversed(core.sent), new):
                 sent_at[k] = now
+            if started_s is not None:
+                streamed += new
             if core.streaming and end is None:
                 end = now + seconds
     finally:

@@ -23,6 +23,9 @@ none). Gaps in the Polhemus frame count are counted as ``dropped``.
 
 from __future__ import annotations
 
+import os
+import select
+import struct
 import time
 from dataclasses import dataclass
 
@@ -136,6 +139,7 @@ class _Session:
         """Device units to metres, and the turn about x when z points down, as one factor per axis."""
         flip = (1.0, -1.0, -1.0) if self.z_down else (1.0, 1.0, 1.0)
         self._factor = np.array(flip, dtype=np.float64) * metres_per_unit
+        self._row_factors = tuple(float(f) for f in self._factor) * len(self.ids)  # one cycle's, as Python floats
 
     def _numbered(self, number: int | None) -> int:
         """The frame's number (the device's, else a running count); gaps and rewinds counted."""
@@ -327,14 +331,24 @@ class PolhemusSession(_Session):
         return frames + self._emit(cycles, recv_s) if frames else self._emit(cycles, recv_s)
 
     def _emit_whole(self, whole: list[tuple], recv_s: float) -> list[TrackerFrame]:
-        """`_emit` for the whole cycles of `CycleLayout.read`: the positions of all of them in one array."""
-        n = len(self.ids)
-        flat = whole[0][1] if len(whole) == 1 else [v for _, pos, _, _ in whole for v in pos]
-        p = (np.array(flat, dtype=np.float64).reshape(len(whole), n, 3) * self._factor).astype(np.float32)
-        out = []
+        """`_emit` for the whole cycles of `CycleLayout.read`, with one numpy call a frame: the positions scaled
+        in Python floats (the float64 products `_emit` makes) and rounded to float32 by one `struct` pack into a
+        buffer the frames' arrays share."""
+        n = len(whole)
+        if n == 1:
+            flat = whole[0][1]
+        else:
+            flat = []
+            for _, pos, _, _ in whole:
+                flat += pos
+        factors = self._row_factors if n == 1 else self._row_factors * n
+        buf = bytearray(4 * len(flat))
+        struct.pack_into(f"={len(flat)}f", buf, 0, *[v * f for v, f in zip(flat, factors)])
+        shape, row_bytes, out = (len(self.ids), 3), 12 * len(self.ids), []
         for k, (recs, _, t_ms, number) in enumerate(whole):
             t_s = t_ms / 1000.0 if t_ms is not None else recv_s
-            out.append(TrackerFrame(int(self._numbered(number)), float(t_s), recv_s, p[k], self.performer, recs))
+            p = np.ndarray(shape, np.float32, buf, k * row_bytes)
+            out.append(TrackerFrame(int(self._numbered(number)), float(t_s), recv_s, p, self.performer, recs))
         return out
 
 
@@ -386,10 +400,8 @@ class TrackerDriver(LiveDriver):
         data = link.read(timeout_s)
         now = time.monotonic()
         frames = self.session.feed(data, now) if data else []
-        for f in frames:
-            self._deliver(f)
-        if frames:
-            self._alive(now)
+        # Counters and requests first, the frames last: a consumer woken by the first frame finds the counters
+        # of its read, and waits the least for the reader to go back to the port (and leave the GIL).
         for src, seen in self._counter_sources:  # copied only when one changed (dict comparison: one C call)
             if src != seen:
                 for key, value in src.items():
@@ -401,23 +413,64 @@ class TrackerDriver(LiveDriver):
         if not self.session.stream and (frames or now - self._last_request > self.request_s):
             self.session.request(link)
             self._last_request = now
+        if frames:
+            self._alive(now)
+            for f in frames:
+                self._deliver(f)
+
+
+READ_MAX = 1 << 16  # bytes taken by one read of the port's descriptor (a tty holds at most 4 KiB)
 
 
 class SerialLink:
-    """A pyserial port as a session's link: write, read what came within a timeout, flush input."""
+    """A pyserial port as a session's link: write, read what came within a timeout, flush input.
+
+    pyserial opens and configures the port. A local port (pyserial's POSIX `Serial`, with a file descriptor) is
+    then read straight from its descriptor: one ``poll`` with the timeout and one ``os.read`` of whatever came,
+    two system calls per read instead of pyserial's six (setting a timeout re-applies the port's whole termios
+    configuration: ``tcgetattr``; ``read(1)``: ``select`` and ``read``; ``in_waiting``: an ``ioctl``; the rest:
+    ``select`` and ``read`` again) and none of its Python around them. Errors are pyserial's: a
+    `serial.SerialException` (an `OSError`) with pyserial's messages. Other ports (``socket://`` and the other
+    pyserial URLs, other platforms) are read through pyserial, the timeout set only when it changes.
+    """
 
     def __init__(self, port: str, baud: int) -> None:
         import serial  # pyserial: imported late, as drivers import their hardware library
 
         self._serial_error = serial.SerialException
         self.port = serial.serial_for_url(port, baudrate=baud, timeout=0.0, write_timeout=1.0)
+        fd = getattr(self.port, "fd", None)
+        self._fd: int | None = None
+        if isinstance(fd, int) and hasattr(select, "poll"):
+            self._poller = select.poll()
+            self._poller.register(fd, select.POLLIN)
+            self._fd = fd
 
     def write(self, data: bytes) -> None:
         self.port.write(data)
 
     def read(self, timeout_s: float) -> bytes:
+        fd = self._fd
+        if fd is None:
+            return self._read_pyserial(timeout_s)
+        try:
+            if not self._poller.poll(max(0.0, timeout_s) * 1000.0):
+                return b""
+            data = os.read(fd, READ_MAX)
+        except BlockingIOError:  # woken, and another reader took the bytes: nothing this time (as pyserial)
+            return b""
+        except OSError as exc:
+            raise self._serial_error(f"read failed: {exc}") from exc
+        if not data:  # a port that went away (a pty hung up, an adapter unplugged) stays readable, with nothing
+            raise self._serial_error("device reports readiness to read but returned no data "
+                                     "(device disconnected or multiple access on port?)")
+        return data
+
+    def _read_pyserial(self, timeout_s: float) -> bytes:
         p = self.port
-        p.timeout = max(0.0, timeout_s)
+        timeout_s = max(0.0, timeout_s)
+        if p.timeout != timeout_s:  # setting it re-applies the port's configuration
+            p.timeout = timeout_s
         first = p.read(1)
         if not first:
             return b""
@@ -441,6 +494,7 @@ class SerialLink:
         self.port.reset_input_buffer()
 
     def close(self) -> None:
+        self._fd = None  # later reads go to pyserial, which says the port is closed
         try:
             self.port.close()
         except (OSError, self._serial_error):
