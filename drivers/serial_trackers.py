@@ -400,8 +400,10 @@ class TrackerDriver(LiveDriver):
         data = link.read(timeout_s)
         now = time.monotonic()
         frames = self.session.feed(data, now) if data else []
-        # Counters and requests first, the frames last: a consumer woken by the first frame finds the counters
-        # of its read, and waits the least for the reader to go back to the port (and leave the GIL).
+        for f in frames:
+            self._deliver(f)
+        if frames:
+            self._alive(now)
         for src, seen in self._counter_sources:  # copied only when one changed (dict comparison: one C call)
             if src != seen:
                 for key, value in src.items():
@@ -413,13 +415,6 @@ class TrackerDriver(LiveDriver):
         if not self.session.stream and (frames or now - self._last_request > self.request_s):
             self.session.request(link)
             self._last_request = now
-        if frames:
-            self._alive(now)
-            for f in frames:
-                self._deliver(f)
-
-
-READ_MAX = 1 << 16  # bytes taken by one read of the port's descriptor (a tty holds at most 4 KiB)
 
 
 class SerialLink:
