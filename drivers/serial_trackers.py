@@ -417,6 +417,9 @@ class TrackerDriver(LiveDriver):
             self._last_request = now
 
 
+READ_MAX = 1 << 16  # bytes taken by one read of the port's descriptor (a tty holds at most 4 KiB)
+
+
 class SerialLink:
     """A pyserial port as a session's link: write, read what came within a timeout, flush input.
 
