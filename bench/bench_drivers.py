@@ -26,7 +26,7 @@ Decode (CPU time of this process, the best of passes over 2000 frames, at least 
 Latency: a peer in a process of its own (as the capture system runs on its own machine) streams over loopback
 to the driver, and the consumer blocks in `read()`: natnet (Motive played in unicast at 360 Hz), qtm (the test
 server tests/qtm_server.py at 360 Hz, over TCP and UDP), trackers (a Liberty emulator with 4 stations at 240 Hz
-on the far end of a socat pty pair), osc (``/livelaban/markers`` at 360 Hz). "driver" is `read()` returning
+on the far end of a socat pty pair, asleep until each cycle is due), osc (``/livelaban/markers`` at 360 Hz). "driver" is `read()` returning
 minus `Frame.recv_s` (taken right after the read from the socket or port); "wire" is `read()` returning minus
 the peer's send, on the one monotonic clock of the machine. The driver's share is split into the reader
 thread's work (decode, convert, queue) and the wake-up of the consumer thread, which on a loaded machine is the
