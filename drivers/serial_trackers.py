@@ -26,6 +26,7 @@ from __future__ import annotations
 import os
 import select
 import struct
+import sys
 import time
 from dataclasses import dataclass
 
@@ -423,11 +424,11 @@ READ_MAX = 1 << 16  # bytes taken by one read of the port's descriptor (a tty ho
 class SerialLink:
     """A pyserial port as a session's link: write, read what came within a timeout, flush input.
 
-    pyserial opens and configures the port. A local port (pyserial's POSIX `Serial`, with a file descriptor) is
-    then read straight from its descriptor: one ``poll`` with the timeout and one ``os.read`` of whatever came,
-    two system calls per read instead of pyserial's six (setting a timeout re-applies the port's whole termios
-    configuration: ``tcgetattr``; ``read(1)``: ``select`` and ``read``; ``in_waiting``: an ``ioctl``; the rest:
-    ``select`` and ``read`` again) and none of its Python around them. Errors are pyserial's: a
+    pyserial opens and configures the port. A local port on Linux (pyserial's POSIX `Serial`, with a file
+    descriptor) is then read straight from its descriptor: one ``poll`` with the timeout and one ``os.read`` of
+    whatever came, two system calls per read instead of pyserial's six (setting a timeout re-applies the port's
+    whole termios configuration: ``tcgetattr``; ``read(1)``: ``select`` and ``read``; ``in_waiting``: an
+    ``ioctl``; the rest: ``select`` and ``read`` again) and none of its Python around them. Errors are pyserial's: a
     `serial.SerialException` (an `OSError`) with pyserial's messages. Other ports (``socket://`` and the other
     pyserial URLs, other platforms) are read through pyserial, the timeout set only when it changes.
     """
@@ -439,7 +440,7 @@ class SerialLink:
         self.port = serial.serial_for_url(port, baudrate=baud, timeout=0.0, write_timeout=1.0)
         fd = getattr(self.port, "fd", None)
         self._fd: int | None = None
-        if isinstance(fd, int) and hasattr(select, "poll"):
+        if isinstance(fd, int) and sys.platform.startswith("linux"):  # macOS's poll does not take tty devices
             self._poller = select.poll()
             self._poller.register(fd, select.POLLIN)
             self._fd = fd

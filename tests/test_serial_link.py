@@ -37,6 +37,8 @@ def pty():
 @needs_socat
 def test_local_port_is_read_from_its_descriptor_whatever_came_in_one_read(pty, monkeypatch):
     pair, link, device = pty
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the descriptor is read on Linux only (elsewhere pyserial reads the port)")
     assert link._fd == link.port.fd
 
     def no_pyserial_read(*_):
