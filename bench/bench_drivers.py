@@ -25,8 +25,9 @@ Decode (CPU time of this process, the best of passes over 2000 frames, at least 
 
 Latency: a peer in a process of its own (as the capture system runs on its own machine) streams over loopback
 to the driver, and the consumer blocks in `read()`: natnet (Motive played in unicast at 360 Hz), qtm (the test
-server tests/qtm_server.py at 360 Hz, over TCP and UDP), trackers (a Liberty emulator with 4 stations at 240 Hz
-on the far end of a socat pty pair, asleep until each cycle is due), osc (``/livelaban/markers`` at 360 Hz). "driver" is `read()` returning
+server tests/qtm_server.py at 360 Hz, over TCP and UDP), trackers (a Liberty emulator with 4 stations at 240 Hz,
+and a Flock of 4 birds in group mode at 144 Hz, each on the far end of a socat pty pair, asleep until each cycle
+is due), osc (``/livelaban/markers`` at 360 Hz). "driver" is `read()` returning
 minus `Frame.recv_s` (taken right after the read from the socket or port); "wire" is `read()` returning minus
 the peer's send, on the one monotonic clock of the machine. The driver's share is split into the reader
 thread's work (decode, convert, queue) and the wake-up of the consumer thread, which on a loaded machine is the
@@ -325,17 +326,25 @@ def decode_trackers(seconds: float) -> list[Row]:
     return rows
 
 
-def _liberty(path: str, seconds: float, sent_q, opened) -> None:
-    """A Liberty with 4 stations at 240 Hz on the far end of the pty; the time each frame was written.
+TRACKER_PEERS = {  # device= of the URL: (emulator, its arguments, frames per second, the row's link name)
+    "polhemus": ("PolhemusCore", {"stations": 4, "rate_hz": 240.0}, 240.0, "pty 240 Hz"),
+    "fob": ("FlockCore", {"birds": 4, "rate_hz": 144.0}, 144.0, "pty fob 144"),
+}
+NUMBERED = {"polhemus"}  # devices that send frame numbers; the Flock's frames are counted from its stream's start
+
+
+def _tracker_peer(device: str, path: str, seconds: float, sent_q, opened) -> None:
+    """A Liberty with 4 stations at 240 Hz, or a Flock of 4 birds in group mode at 144 Hz (its fastest rate),
+    on the far end of the pty; the time each frame was written.
 
     While it streams it sleeps until the next cycle is due or a command comes, as a device would: polling its
     port every 0.5 ms (as it did until this was measured) woke it 2000 times a second on the 2 cores the driver
     shares, and copied a set of every frame sent at each wake (docs/drivers.md, serial, "Performance")."""
     _ordinary_priority()
-    from emulators import PolhemusCore
+    import emulators
 
-    rate_hz = 240.0
-    core = PolhemusCore(stations=4, rate_hz=rate_hz)
+    name, kwargs, rate_hz, _ = TRACKER_PEERS[device]
+    core = getattr(emulators, name)(**kwargs)
     fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
     opened.set()
     sent_at: dict[int, float] = {}
@@ -366,7 +375,8 @@ def _liberty(path: str, seconds: float, sent_q, opened) -> None:
                     time.sleep(0.0002)
             new = len(core.sent) - n_sent  # the frames just written: the last ones of `sent`, in order
             for k in itertools.islice(reversed(core.sent), new):
-                sent_at[k] = now
+                if core.streaming or device in NUMBERED:  # (the Flock's answer to the handshake's POINT: not a frame)
+                    sent_at[k] = now
             if started_s is not None:
                 streamed += new
             if core.streaming and end is None:
@@ -379,17 +389,22 @@ def _liberty(path: str, seconds: float, sent_q, opened) -> None:
 def latency_trackers(seconds: float) -> list[str]:
     if shutil.which("socat") is None:
         return ["trackers  pty         skipped: socat is not installed (Debian package socat)"]
+    return [line for device in TRACKER_PEERS for line in _tracker_latency(device, seconds)]
+
+
+def _tracker_latency(device: str, seconds: float) -> list[str]:
     from emulators import PtyPair
 
+    _, _, rate_hz, link = TRACKER_PEERS[device]
     pair = PtyPair()
     ctx = mp.get_context("spawn")
     sent_q, opened = ctx.Queue(), ctx.Event()
-    peer = ctx.Process(target=_liberty, args=(pair.device_path, seconds, sent_q, opened), daemon=True)
+    peer = ctx.Process(target=_tracker_peer, args=(device, pair.device_path, seconds, sent_q, opened), daemon=True)
     peer.start()
     opened.wait(30.0)  # the child imported and opened its end (a spawn takes seconds on a loaded machine)
-    n_frames = int(seconds * 240.0)
+    n_frames = int(seconds * rate_hz)
     try:
-        url = (f"serial://{pair.driver_path}?device=polhemus&birds=4&settle_ms=20&watchdog_ms=5000&queue=1024"
+        url = (f"serial://{pair.driver_path}?device={device}&birds=4&settle_ms=20&watchdog_ms=5000&queue=1024"
                "&init_ms=3000")  # the emulator answers late on a loaded machine
         with open_driver(url) as drv:
             reads, counters = _consume(drv, n_frames, seconds + 5.0)
@@ -397,7 +412,9 @@ def latency_trackers(seconds: float) -> list[str]:
     finally:
         peer.join(timeout=10)
         pair.close()
-    return _latency_row("trackers", "pty 240 Hz", reads, n_frames, sent_at, counters)
+    if device not in NUMBERED:  # the driver counts frames from 0 at the start of the stream
+        sent_at = {i: t for i, (_, t) in enumerate(sorted(sent_at.items()))}
+    return _latency_row("trackers", link, reads, n_frames, sent_at, counters)
 
 
 # --------------------------------------------------------------------------------------------------- osc
