@@ -87,3 +87,12 @@ def test_the_shipped_model_rates_mis_cut_candidates_less_confidently():
                  axis=1).astype(np.float32)
     least = (model.rate(x) / model.n_variants).max(axis=2).min(axis=1)
     assert miscut.candidate_auc(least, starts, ends, t) > 0.75
+
+
+def test_session_samples_refuse_a_session_with_nothing_to_draw(session):
+    points, t, meta = session
+    kw = dict(shifts=shift_grid(1), select=np.arange(5), rng=np.random.default_rng(0), boundary_error=0, n_miscut=3)
+    with pytest.raises(ValueError, match="too short"):
+        miscut.session_samples(points[:30], t, meta, gap=8, **kw)
+    with pytest.raises(ValueError, match="no mis-cut candidate"):
+        miscut.session_samples(points, t, meta, gap=10_000, **kw)

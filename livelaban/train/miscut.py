@@ -69,9 +69,14 @@ def session_samples(
     lo, hi = m + boundary_error + 8, len(points) - m - boundary_error - 8  # whole kinematics for every row
     bad_s = np.empty((n_nets, n_miscut), np.int64)
     bad_e = np.empty((n_nets, n_miscut), np.int64)
+    if hi - min_len <= lo:
+        raise ValueError(f"a session of {len(points)} frames is too short for candidates of {min_len}+ frames")
     for k in range(n_nets):
-        got = 0
+        got, rounds = 0, 0
         while got < n_miscut:
+            rounds += 1
+            if rounds > 100:  # every candidate has both ends near a transition: nothing mis-cut to draw
+                raise ValueError(f"no mis-cut candidate (an end > {gap} frames from every transition) found")
             s = rng.integers(lo, hi - min_len, size=4 * n_miscut)
             e = s + rng.integers(min_len, max_len + 1, size=s.size)
             ok = (e <= hi) & ((distance_to(s, t) > gap) | (distance_to(e, t) > gap))
