@@ -78,11 +78,8 @@ def test_the_shipped_model_rates_mis_cut_candidates_less_confidently():
     model = EffortModel.load()
     points, strokes, meta = session_points(20_003, duration_s=30.0)
     t = transitions(strokes)
-    rng = np.random.default_rng(0)
-    g_s, g_e, _ = miscut.gestures(t, meta, min_len=20, max_len=100)
-    near = rng.integers(-3, 4, size=(2, 3, len(g_s)))
-    starts = np.concatenate([(g_s + near[0]).ravel(), rng.integers(20, len(points) - 130, 150)])
-    ends = np.concatenate([(g_e + near[1]).ravel(), starts[near[0].size:] + rng.integers(20, 101, 150)])
+    starts, ends = miscut.check_candidates(t, meta, len(points), rng=np.random.default_rng(0), per_gesture=3,
+                                           n_random=150, first=20)
     x = np.stack([segment_features(points, starts + ds, ends + de, model.feature_index) for ds, de in model.shifts],
                  axis=1).astype(np.float32)
     least = (model.rate(x) / model.n_variants).max(axis=2).min(axis=1)

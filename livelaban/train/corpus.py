@@ -557,7 +557,7 @@ def perform(
     if factor is None:
         factor = int(np.argmax(np.abs(eff)))
     if level is None:
-        level = 1 if abs(eff[factor]) < 0.3 else (0 if eff[factor] < 0 else 2)
+        level = int(effort_level(eff[factor]))
     plan = _plan(k, eff, performer, rng)
     n_pre, n_post = (int(x) for x in rng.integers(REST_MIN, REST_MAX + 1, size=2))
     n = n_pre + plan.n_frames + 1 + n_post
@@ -586,6 +586,13 @@ def perform(
 
 
 LEVEL_RANGES = ((-1.0, -0.6), (-0.15, 0.15), (0.6, 1.0))  # indulging, neutral, condensing
+
+
+def effort_level(effort):
+    """The level (0 indulging, 1 neutral, 2 condensing) an Effort value in [-1, 1] labels: |value| < 0.3 is
+    neutral, else by its sign. Works elementwise on arrays."""
+    eff = np.asarray(effort, dtype=float)
+    return np.where(np.abs(eff) < 0.3, 1, np.where(eff < 0, 0, 2))
 
 
 def sample_efforts(factor: int, level: int, rng: np.random.Generator) -> np.ndarray:

@@ -17,9 +17,11 @@ MISCUT = -1  # the label of a mis-cut segment, for every factor
 
 
 def stroke_levels(strokes: list[dict]) -> np.ndarray:
-    """Effort level per stroke and factor `[n, 4]`, as the corpus labels a take (|effort| < 0.3: neutral)."""
+    """Effort level per stroke and factor `[n, 4]`, as the corpus labels a take (`corpus.effort_level`)."""
+    from livelaban.train.corpus import effort_level
+
     eff = np.array([s["efforts"] for s in strokes], dtype=np.float64).reshape(-1, 4)
-    return np.where(np.abs(eff) < 0.3, 1, np.where(eff < 0, 0, 2)).astype(np.int64)
+    return effort_level(eff).astype(np.int64)
 
 
 def distance_to(frames: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -94,6 +96,18 @@ def session_samples(
     ])
     y = np.concatenate([levels, np.full((n_miscut, 4), MISCUT, np.int64)])
     return x, y
+
+
+def check_candidates(transitions: list[int], strokes: list[dict], n_frames: int, *, rng: np.random.Generator,
+                     per_gesture: int, n_random: int, first: int) -> tuple[np.ndarray, np.ndarray]:
+    """(starts, ends) to measure `candidate_auc` on: `per_gesture` well-cut candidates per gesture (each end
+    within ±3 frames of its transition), then `n_random` drawn uniformly (start from `first` to 130 frames
+    before the end, length 20..100)."""
+    g_s, g_e, _ = gestures(transitions, strokes, min_len=20, max_len=100)
+    near = rng.integers(-3, 4, size=(2, per_gesture, len(g_s)))
+    starts = np.concatenate([(g_s + near[0]).ravel(), rng.integers(first, n_frames - 130, n_random)])
+    ends = np.concatenate([(g_e + near[1]).ravel(), starts[near[0].size:] + rng.integers(20, 101, n_random)])
+    return starts, ends
 
 
 def targets(labels: np.ndarray) -> np.ndarray:

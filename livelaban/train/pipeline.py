@@ -344,11 +344,8 @@ def _check_sessions(s: TrainSettings, seed: int, factors: list[FactorModel], shi
         sid = 2 * SESSION_SEEDS + 100 * seed + i
         points, strokes, meta = session_points(sid, duration_s=s.session_s)
         t = transitions(strokes)
-        rng = _rng(seed, 5, i)
-        g_s, g_e, _ = miscut.gestures(t, meta, min_len=20, max_len=100)
-        near = rng.integers(-3, 4, size=(2, 4, len(g_s)))  # 4 well-cut candidates per gesture
-        starts = np.concatenate([(g_s + near[0]).ravel(), rng.integers(2 * m + 8, len(points) - 130, 600)])
-        ends = np.concatenate([(g_e + near[1]).ravel(), starts[near[0].size:] + rng.integers(20, 101, 600)])
+        starts, ends = miscut.check_candidates(t, meta, len(points), rng=_rng(seed, 5, i), per_gesture=4,
+                                               n_random=600, first=2 * m + 8)
         x = np.stack([segment_features(points, starts + ds, ends + de, union) for ds, de in shifts], axis=1)
         least = (numpy_forward(factors, x) / len(shifts)).max(axis=2).min(axis=1)
         out.append({"seed": sid, "auc": round(miscut.candidate_auc(least, starts, ends, t), 4),
@@ -493,8 +490,8 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
         "n_features_usable": int(len(usable)),
         "n_features_union": int(len(union)),
         "accuracy": table,
-        "n_session_rows": {"gestures": int(np.sum(y_sess[:, 0] != miscut.MISCUT)) if len(y_sess) else 0,
-                           "miscut": int(np.sum(y_sess[:, 0] == miscut.MISCUT)) if len(y_sess) else 0},
+        "n_session_rows": {"gestures": int(np.sum(y_sess[:, 0] != miscut.MISCUT)),
+                           "miscut": int(np.sum(y_sess[:, 0] == miscut.MISCUT))},
         "check_sessions": check,
         "factors": {f: asdict(reports[f]) for f in FACTORS},
     }
