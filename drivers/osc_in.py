@@ -261,14 +261,11 @@ class MarkerAssembler(OscAssembler):
             self.streams[performer] = StreamInfo(performer, tuple(pending), 0.0, self.up_axis, self.source)
         self._last_index[performer] = number
         positions = np.full((len(rows), 3), np.nan, dtype=np.float32)
-        if given is not None and self.scale == 1.0:
-            # float32 arguments, all finite (`_whole_frame` checked): nothing can overflow or need NaN
+        if given is not None:  # float32 arguments, all finite (`_whole_frame` checked): none can overflow
             positions[given[0]] = np.array(given[1], dtype=np.float32).T
-        else:
+        if given is None or self.scale != 1.0:  # values from any number type, or scaled: guard the range
             with np.errstate(over="ignore"):
-                if given is not None:
-                    positions[given[0]] = np.array(given[1], dtype=np.float32).T
-                elif pending:
+                if given is None and pending:
                     positions[[rows[name] for name in pending]] = list(pending.values())
                 if self.scale != 1.0:
                     positions *= np.float32(self.scale)
