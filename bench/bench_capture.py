@@ -13,11 +13,10 @@ import argparse
 import time
 from pathlib import Path
 
-
-from livelaban.markers import MarkerMap
-from livelaban.normalize import Normalizer
-from livelaban.resample import Resampler
-from livelaban.ring import RingBuffer
+from livelaban.capture.markers import MarkerMap
+from livelaban.capture.normalize import Normalizer
+from livelaban.capture.resample import Resampler
+from livelaban.capture.ring import RingBuffer
 
 DEFAULT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d" / "ktk_kinematics_tennis_serve.c3d"
 
@@ -34,7 +33,8 @@ def _frames(path: Path):
     except Exception as exc:  # the replay driver is not installed yet: frames from the reader
         print(f"(replay driver unavailable: {exc}; frames made from read_recording)")
         from livelaban.drivers.formats import read_recording
-        from livelaban.frame import Frame
+
+        from livelaban.capture.frame import Frame
 
         rec = read_recording(path)
         frames = [Frame(rec.first_frame + k, rec.time_of(k), 0.0, rec.positions[k]) for k in range(rec.n_frames)]

@@ -70,7 +70,6 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the test peers: QTM server, emulators
 
-from livelaban.cpu_latency import CpuLatencyRequest, read_target_us  # noqa: E402
 from livelaban.drivers import fob_protocol as fob  # noqa: E402
 from livelaban.drivers import natnet_protocol as nn  # noqa: E402
 from livelaban.drivers import polhemus_protocol as ph  # noqa: E402
@@ -82,7 +81,9 @@ from livelaban.drivers.natnet import NatNetSession  # noqa: E402
 from livelaban.drivers.osc_in import MarkerAssembler  # noqa: E402
 from livelaban.drivers.qtm import QtmSession  # noqa: E402
 from livelaban.drivers.serial_trackers import FobSession, PolhemusSession  # noqa: E402
-from livelaban.frame import Frame  # noqa: E402
+
+from livelaban.capture.frame import Frame  # noqa: E402
+from livelaban.cpu_latency import CpuLatencyRequest, read_target_us  # noqa: E402
 
 NATNET_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "natnet" / "test_data"
 N_MARKERS = 50
@@ -344,7 +345,6 @@ def decode_usb(seconds: float) -> list[Row]:
     session's cost, not the USB bus's."""
     import usb.core
     from emulators import TrackerUsbBackend
-
     from livelaban.drivers.usb_trackers import TARGETS, UsbLink
 
     class BulkReplay(TrackerUsbBackend):

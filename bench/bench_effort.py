@@ -20,8 +20,14 @@ import time
 
 import numpy as np
 
-from livelaban.effort import EffortModel
-from livelaban.train.export import LAYOUTS, FactorModel, build_ensemble, numpy_forward, shift_grid
+from livelaban.effort.model import EffortModel
+from livelaban.train.export import (
+    LAYOUTS,
+    FactorModel,
+    build_ensemble,
+    numpy_forward,
+    shift_grid,
+)
 from livelaban.train.mlp import init_mlp
 
 N_SEGMENTS = 81  # segment lengths 20..100 end at each new frame

@@ -17,7 +17,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from livelaban import features as F  # noqa: E402
+from livelaban.effort import features as F  # noqa: E402
 
 
 def motion(n: int, seed: int) -> np.ndarray:
@@ -50,7 +50,7 @@ def main() -> None:
     args = ap.parse_args()
     points = motion(args.frames, args.seed)
     sel = np.sort(np.random.default_rng(args.seed).choice(F.N_FEATURES, args.n_select, replace=False))
-    from livelaban.effort import EffortModel
+    from livelaban.effort.model import EffortModel
 
     shipped = EffortModel.load().feature_index
     time_stream(points[:300], None)  # warm-up: the first stream of a process pays for growing the heap

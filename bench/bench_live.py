@@ -35,8 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
 
-    from livelaban.config import Config, replace_in
     from livelaban.drivers.base import open_driver
+
+    from livelaban.config import Config, replace_in
     from livelaban.wiring import chain_factory, load_model
 
     cfg = replace_in(Config(), "model.path", args.model)
@@ -66,9 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     ms = np.asarray(per_model)
 
     # 2. Stages of the segmenter, separately, on the same normalised model frames.
-    from livelaban.markers import MarkerMap
-    from livelaban.normalize import Normalizer
-    from livelaban.resample import Resampler
+    from livelaban.capture.markers import MarkerMap
+    from livelaban.capture.normalize import Normalizer
+    from livelaban.capture.resample import Resampler
     from livelaban.wiring import build_segmenter
 
     mm = MarkerMap.from_names(info.marker_names)

@@ -14,8 +14,8 @@ import sys
 import threading
 import time
 
-from livelaban.events import Boundary, Segment, Status
-from livelaban.osc import OscSink, build, encode
+from livelaban.output.events import Boundary, Segment, Status
+from livelaban.output.osc import OscSink, build, encode
 
 EVENTS = {
     "boundary": Boundary(frame=900, t_s=30.0, strength=41.5, decided_at=1005, status="final", performer="0"),

@@ -17,7 +17,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from livelaban.drivers.base import open_driver
 
 DEFAULT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d" / "ktk_kinematics_tennis_serve.c3d"

@@ -29,14 +29,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_drivers as bd  # noqa: E402  (the packets of the decode benchmark)
-
-from livelaban.cpu_latency import CpuLatencyRequest  # noqa: E402
 from livelaban.drivers import natnet_protocol as nn  # noqa: E402
 from livelaban.drivers import qtm_protocol as qp  # noqa: E402
 from livelaban.drivers import vmc  # noqa: E402
 from livelaban.drivers.natnet import NatNetSession  # noqa: E402
 from livelaban.drivers.osc_in import MarkerAssembler  # noqa: E402
 from livelaban.drivers.qtm import QtmSession  # noqa: E402
+
+from livelaban.cpu_latency import CpuLatencyRequest  # noqa: E402
 
 SKIP = 20  # first calls of each way left out (imports, allocations, plans being learned)
 

@@ -32,7 +32,14 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from bench.peers.common import PEERS, PeerRun, run_peer  # noqa: E402
-from bench.peers.data import CMU, DEMO, RATE, joint_angles_4d, joint_positions, time2state_truth  # noqa: E402
+from bench.peers.data import (  # noqa: E402
+    CMU,
+    DEMO,
+    RATE,
+    joint_angles_4d,
+    joint_positions,
+    time2state_truth,
+)
 from bench.run_results import truth_sets  # noqa: E402
 from livelaban.evaluate import boundary_scores  # noqa: E402
 
@@ -63,7 +70,8 @@ class _TimedSegmenter:
 def run_livelaban(path: Path, cfg, model) -> PeerRun:
     """The whole pipeline on a recording, as `livelaban segment` runs it; per-frame time of the segmenter."""
     from livelaban.drivers.base import open_driver
-    from livelaban.events import Boundary
+
+    from livelaban.output.events import Boundary
     from livelaban.pipeline import Pipeline
     from livelaban.wiring import chain_factory
 

@@ -69,6 +69,7 @@ def truth_sets() -> list[tuple[str, str, list[int]]]:
 
 def run(url: str, cfg, model):
     from livelaban.drivers.base import open_driver
+
     from livelaban.pipeline import Pipeline
     from livelaban.wiring import chain_factory
 
@@ -82,7 +83,7 @@ def run(url: str, cfg, model):
 
 def section(name, truth, events, n_frames, wall_s, method, summary: list) -> list[str]:
     from livelaban.evaluate import boundary_scores, format_table5, latency_stats, table5
-    from livelaban.events import Boundary
+    from livelaban.output.events import Boundary
 
     pred = [e.frame for e in events if isinstance(e, Boundary) and e.status == "final"]
     sc = boundary_scores(pred, truth, fps=RATE, n_frames=n_frames)

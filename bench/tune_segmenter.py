@@ -32,7 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def session_points(seed: int, cfg):
     """The tuning session through the offline references of marker map, resampler and normaliser."""
-    from livelaban.train.session import session_points as points_of, transitions
+    from livelaban.train.session import session_points as points_of
+    from livelaban.train.session import transitions
 
     points, strokes, _ = points_of(seed, rate_hz=cfg.resample.rate_hz, max_gap_s=cfg.resample.max_gap_s,
                                    scale_frames=cfg.normalize.scale_frames)
@@ -41,8 +42,8 @@ def session_points(seed: int, cfg):
 
 def all_ratings(points, model, cfg):
     """Mean variant ratings of every candidate segment: (starts, ends, ratings [n, 4, 3])."""
-    from livelaban.features import FeatureStream, batch_features
-    from livelaban.scorer import IncrementalScorer, score_offline
+    from livelaban.effort.features import FeatureStream, batch_features
+    from livelaban.segment.scorer import IncrementalScorer, score_offline
 
     sc = IncrementalScorer(model=model, min_len=cfg.scorer.min_len, max_len=cfg.scorer.max_len)
     n = len(points) - FeatureStream(select=np.arange(1)).lag
@@ -96,7 +97,7 @@ def cached_ratings(seed: int, model, cfg, cache: Path | None):
 
 
 def pick(hist: np.ndarray, method: str, size: float, locate: str, min_gap: int, window: int):
-    from livelaban.peaks import make_picker
+    from livelaban.segment.peaks import make_picker
 
     kw = {"min_peak": size} if method == "threshold" else {"prune": size}
     picker = make_picker(method, window=window, locate=locate, min_gap=min_gap, **kw)
@@ -113,8 +114,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from livelaban.config import Config, replace_in
     from livelaban.evaluate import boundary_scores
-    from livelaban.histogram import histogram_offline, segment_votes
-    from livelaban.scorer import classify
+    from livelaban.segment.histogram import histogram_offline, segment_votes
+    from livelaban.segment.scorer import classify
     from livelaban.wiring import load_model
 
     if 0 in args.seeds:

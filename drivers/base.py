@@ -16,8 +16,8 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 from urllib.parse import parse_qsl, unquote
 
+from livelaban.capture.frame import Frame, StreamInfo
 from livelaban.errors import DriverError, EndOfStream
-from livelaban.frame import Frame, StreamInfo
 
 ENTRY_POINT_GROUP = "livelaban.drivers"
 

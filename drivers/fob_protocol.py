@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from livelaban.drivers.byte_decoder import ByteDecoder
+
 from livelaban.errors import DriverError
 
 POINT, STREAM, RUN, SLEEP, EXAMINE, CHANGE = b"B", b"@", b"F", b"G", b"O", b"P"

@@ -30,8 +30,9 @@ from abc import abstractmethod
 from collections import deque
 
 from livelaban.drivers.base import Driver
+
+from livelaban.capture.frame import Frame
 from livelaban.errors import DriverError, EndOfStream
-from livelaban.frame import Frame
 
 
 class LiveDriver(Driver):

@@ -40,12 +40,20 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-
 from livelaban.drivers import natnet_protocol as nn
-from livelaban.drivers.base import Option, at_least, choice, ipv4, non_negative, port, positive
+from livelaban.drivers.base import (
+    Option,
+    at_least,
+    choice,
+    ipv4,
+    non_negative,
+    port,
+    positive,
+)
 from livelaban.drivers.live import LiveDriver, close_sockets
+
+from livelaban.capture.frame import UP_AXES, Frame, StreamInfo
 from livelaban.errors import DriverError
-from livelaban.frame import UP_AXES, Frame, StreamInfo
 
 COMMAND_PORT = 1510
 DATA_PORT = 1511

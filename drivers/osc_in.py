@@ -29,12 +29,12 @@ import socket
 import time
 
 import numpy as np
-
 from livelaban.drivers.base import Option, at_least, choice, port, positive
 from livelaban.drivers.live import LiveDriver, close_sockets
 from livelaban.drivers.vmc import OscAssembler, OscMessage, VmcAssembler, numbers
+
+from livelaban.capture.frame import UP_AXES, Frame, StreamInfo
 from livelaban.errors import DriverError
-from livelaban.frame import UP_AXES, Frame, StreamInfo
 
 VMC_PORT = 39539
 RECV_BUFFER_BYTES = 4 * 1024 * 1024

@@ -9,10 +9,10 @@ and keeps IPv4 UDP payloads with their addresses and capture times. IP fragments
 from __future__ import annotations
 
 import socket
-from struct import error as struct_error  # dpkt raises it for short headers
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from struct import error as struct_error  # dpkt raises it for short headers
 
 from livelaban.errors import FormatError
 

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from operator import itemgetter
 
 from livelaban.drivers.byte_decoder import ByteDecoder
+
 from livelaban.errors import DriverError
 
 TAGS = (b"LY", b"PA", b"LU")

@@ -41,12 +41,12 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-
 from livelaban.drivers import qtm_protocol as qp
 from livelaban.drivers.base import Option, at_least, choice, port, positive
 from livelaban.drivers.live import LiveDriver, close_sockets
+
+from livelaban.capture.frame import Frame, StreamInfo
 from livelaban.errors import DriverError
-from livelaban.frame import Frame, StreamInfo
 
 MM_TO_M = 0.001
 MAX_IDS = 1024

@@ -30,10 +30,10 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
-
 from livelaban.drivers.base import Driver, Option, non_negative, parse_bool
+
+from livelaban.capture.frame import UP_AXES, Frame, Recording, StreamInfo
 from livelaban.errors import DriverError, EndOfStream
-from livelaban.frame import UP_AXES, Frame, Recording, StreamInfo
 
 DEFAULT_PERFORMER = "0"
 

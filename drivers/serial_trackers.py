@@ -31,13 +31,20 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-
 from livelaban.drivers import fob_protocol as fob
 from livelaban.drivers import polhemus_protocol as ph
-from livelaban.drivers.base import Option, choice, int_in, non_negative, parse_bool, positive
+from livelaban.drivers.base import (
+    Option,
+    choice,
+    int_in,
+    non_negative,
+    parse_bool,
+    positive,
+)
 from livelaban.drivers.live import LiveDriver
+
+from livelaban.capture.frame import Frame, StreamInfo
 from livelaban.errors import DriverError
-from livelaban.frame import Frame, StreamInfo
 
 INCH_M = 0.0254
 CM_M = 0.01

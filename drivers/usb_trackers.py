@@ -22,7 +22,12 @@ from __future__ import annotations
 import time
 
 from livelaban.drivers.base import Option, at_least
-from livelaban.drivers.serial_trackers import COMMON_OPTIONS, TrackerDriver, make_session
+from livelaban.drivers.serial_trackers import (
+    COMMON_OPTIONS,
+    TrackerDriver,
+    make_session,
+)
+
 from livelaban.errors import DriverError
 
 TARGETS = {

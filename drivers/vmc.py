@@ -53,13 +53,19 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from livelaban.drivers.osc_codec import (  # noqa: F401  (framing and decoding re-exported)
-    BUNDLE_TAG, MAX_DEPTH, TYPE_TAGS, MalformedPacket, OscMessage, PacketLayout, decode_message, split_packet,
+    BUNDLE_TAG,
+    MAX_DEPTH,
+    TYPE_TAGS,
+    MalformedPacket,
+    OscMessage,
+    PacketLayout,
+    decode_message,
+    split_packet,
 )
-from livelaban.errors import DriverError
-from livelaban.frame import Frame, StreamInfo
 
+from livelaban.capture.frame import Frame, StreamInfo
+from livelaban.errors import DriverError
 
 # Unity's HumanBodyBones, in enum order (LastBone excluded): the marker names of a VMC stream.
 HUMAN_BONES: tuple[str, ...] = (

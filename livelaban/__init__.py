@@ -1,5 +1,6 @@
 """livelaban: real-time motion-capture segmentation with LMA Effort (Bouchard & Badler 2007)."""
 
+from livelaban.capture.frame import Frame, Recording, StreamInfo
 from livelaban.errors import (
     BadFrame,
     ConfigError,
@@ -10,7 +11,6 @@ from livelaban.errors import (
     MarkerMapError,
     ModelError,
 )
-from livelaban.frame import Frame, Recording, StreamInfo
 
 __version__ = "0.1.0"
 

@@ -82,9 +82,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import signal
 
     from livelaban.drivers.base import open_driver
-    from livelaban.osc import OscSink
+    from livelaban.output.osc import OscSink
+    from livelaban.output.printing import PrintSink, status_line
     from livelaban.pipeline import Pipeline
-    from livelaban.wiring import PrintSink, chain_factory, load_model, resolve_url, status_line
+    from livelaban.wiring import chain_factory, load_model, resolve_url
 
     cfg, base = _settings(args)
     url = resolve_url(args.url or cfg.source.url, base)
@@ -127,7 +128,7 @@ def _write_events(events: list, out, fmt: str) -> None:
     import json
     from dataclasses import asdict
 
-    from livelaban.events import Boundary, Segment
+    from livelaban.output.events import Boundary, Segment
 
     finals = [e for e in events if isinstance(e, Boundary) and e.status == "final"]
     segments = [e for e in events if isinstance(e, Segment)]
@@ -188,8 +189,14 @@ def read_truth(path: str, *, rate_hz: float = 30.0) -> list[int]:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from livelaban.evaluate import boundary_scores, flat_scores, format_table5, latency_stats, table5
-    from livelaban.events import Boundary
+    from livelaban.evaluate import (
+        boundary_scores,
+        flat_scores,
+        format_table5,
+        latency_stats,
+        table5,
+    )
+    from livelaban.output.events import Boundary
 
     pipe, events, cfg = _segment_run(args)
     rate = cfg.resample.rate_hz
@@ -214,8 +221,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from livelaban.events import Boundary
-    from livelaban.peaks import dynamic_threshold
+    from livelaban.output.events import Boundary
+    from livelaban.segment.peaks import dynamic_threshold
 
     pipe, events, cfg = _segment_run(args, keep_trace=True)
     rate = cfg.resample.rate_hz

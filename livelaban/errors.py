@@ -34,3 +34,8 @@ class BadFrame(LivelabanError, ValueError):
 
 class ModelError(LivelabanError):
     """An Effort model file is missing, corrupt, or does not fit the features it is given."""
+
+
+class InvariantError(LivelabanError, RuntimeError):
+    """A stage was used against its contract (bins out of order, frames not consecutive): a bug in the caller,
+    never bad input. The live loop does not count it as a skipped frame; it ends the run with the error."""

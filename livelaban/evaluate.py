@@ -16,7 +16,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from livelaban.errors import LivelabanError
-from livelaban.events import Boundary
+from livelaban.output.events import Boundary
 
 TOLERANCES_S = (0.25, 0.5, 1.0)
 

@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from livelaban.capture.frame import Frame, StreamInfo
 from livelaban.errors import BadFrame, LivelabanError
-from livelaban.events import Status
-from livelaban.frame import Frame, StreamInfo
+from livelaban.output.events import Status
 
 
 @dataclass

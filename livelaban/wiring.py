@@ -6,17 +6,15 @@ mismatch between the settings and the model (rate, boundary shifts) is a `Config
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
+from livelaban.capture.frame import StreamInfo
 from livelaban.config import Config
 from livelaban.errors import ConfigError
-from livelaban.events import Boundary, Segment, Status
-from livelaban.frame import StreamInfo
 
 
 def load_model(cfg: Config):
-    from livelaban.effort import EffortModel
+    from livelaban.effort.model import EffortModel
 
     model = EffortModel.load(cfg.model.path or None, threads=cfg.model.threads)
     if abs(model.rate_hz - cfg.resample.rate_hz) > 1e-9:
@@ -34,10 +32,10 @@ def load_model(cfg: Config):
 
 
 def build_segmenter(cfg: Config, model, *, performer: str = "0", keep_trace: bool = False):
-    from livelaban.features import FeatureStream
-    from livelaban.peaks import make_pickers
-    from livelaban.scorer import IncrementalScorer
-    from livelaban.segmenter import Segmenter
+    from livelaban.effort.features import FeatureStream
+    from livelaban.segment.peaks import make_pickers
+    from livelaban.segment.scorer import IncrementalScorer
+    from livelaban.segment.segmenter import Segmenter
 
     sc = cfg.scorer
     scorer = IncrementalScorer(
@@ -64,10 +62,10 @@ def build_segmenter(cfg: Config, model, *, performer: str = "0", keep_trace: boo
 
 def chain_factory(cfg: Config, model, *, keep_trace: bool = False):
     """`make_chain(info)` for `Pipeline`: marker map, resampler, normaliser and segmenter of one performer."""
-    from livelaban.markers import MarkerMap
-    from livelaban.normalize import Normalizer
+    from livelaban.capture.markers import MarkerMap
+    from livelaban.capture.normalize import Normalizer
+    from livelaban.capture.resample import Resampler
     from livelaban.pipeline import Chain
-    from livelaban.resample import Resampler
 
     def make_chain(info: StreamInfo) -> Chain:
         mm = MarkerMap.from_names(
@@ -92,41 +90,3 @@ def resolve_url(url: str, base: Path | None) -> str:
     if path and not Path(path).is_absolute() and not Path(path).exists() and (base / path).exists():
         return f"replay:{base / path}{sep}{query}"
     return url
-
-
-class PrintSink:
-    """Events as text lines on a stream (stdout by default), status ignored (the CLI prints it to stderr)."""
-
-    def __init__(self, stream=None, *, rate_hz: float = 30.0) -> None:
-        self.stream = stream if stream is not None else sys.stdout
-        self.rate_hz = rate_hz
-
-    def send(self, event) -> None:
-        if isinstance(event, Boundary):
-            late = event.lag / self.rate_hz
-            line = (
-                f"boundary {event.status:<11} performer {event.performer}  frame {event.frame:6d}  "
-                f"t {event.t_s:8.2f} s  strength {event.strength:7.2f}  decided at {event.decided_at} "
-                f"(+{late:.2f} s)"
-            )
-        elif isinstance(event, Segment):
-            eff = " ".join(f"{v:+.2f}" for v in event.effort)
-            line = (
-                f"segment  performer {event.performer}  frames {event.start}-{event.end}  "
-                f"t {event.t_start_s:.2f}-{event.t_end_s:.2f} s  effort (space time weight flow) {eff}"
-            )
-        elif isinstance(event, Status):
-            return
-        else:
-            line = repr(event)
-        print(line, file=self.stream, flush=True)
-
-    def close(self) -> None:
-        pass
-
-
-def status_line(st: Status) -> str:
-    return (
-        f"status: {st.fps:5.1f} fps  frames {st.frames}  dropped {st.dropped}  malformed {st.malformed}  "
-        f"skipped {st.skipped}  latency p99 {st.latency_ms:.2f} ms  performers {st.performers}"
-    )

@@ -28,7 +28,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import usb.backend
 import usb.core
-
 from livelaban.drivers import fob_protocol as fob
 from livelaban.drivers import polhemus_protocol as ph
 

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from livelaban.osc import build
+from livelaban.output.osc import build
 
 OSCDUMP = shutil.which("oscdump")
 needs_oscdump = pytest.mark.skipif(

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import pytest
 import yaml
+from oscpeer import Dump, needs_oscdump
+from tinymodel import demo_setup
 
 from livelaban.cli import main, read_truth
 from livelaban.errors import FormatError
-from oscpeer import Dump, needs_oscdump
-from tinymodel import demo_setup
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "replay" / "demo.c3d"

@@ -6,10 +6,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from livelaban import kinematics
-from livelaban.descriptors import descriptors
+from livelaban.capture.frame import MODEL_POINTS
+from livelaban.effort import kinematics
+from livelaban.effort.descriptors import descriptors
 from livelaban.errors import LivelabanError
-from livelaban.frame import MODEL_POINTS
 from livelaban.train.corpus import (
     MAX_STROKE,
     MIN_STROKE,

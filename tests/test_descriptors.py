@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from livelaban.descriptors import (
+from livelaban.effort.descriptors import (
     descriptors,
     flow_log_dimensionless_jerk,
     flow_speed_minima_hz,

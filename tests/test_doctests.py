@@ -5,10 +5,10 @@ import doctest
 import importlib
 import pkgutil
 
+import livelaban.drivers
 import pytest
 
 import livelaban
-import livelaban.drivers
 
 
 def _modules():
@@ -23,7 +23,7 @@ MODULES = sorted(set(_modules()))
 
 
 def test_every_module_is_collected():
-    assert "livelaban.scorer" in MODULES and "livelaban.drivers.replay" in MODULES
+    assert "livelaban.segment.scorer" in MODULES and "livelaban.drivers.replay" in MODULES
     assert not any(m.startswith("drivers.") for m in MODULES)
 
 

@@ -3,11 +3,11 @@ import time
 
 import numpy as np
 import pytest
-
 from livelaban.drivers.base import Driver, Option, parse_url
 from livelaban.drivers.live import LiveDriver
+
+from livelaban.capture.frame import Frame
 from livelaban.errors import DriverError, EndOfStream
-from livelaban.frame import Frame
 
 
 def test_parse_url_forms():

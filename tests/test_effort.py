@@ -6,10 +6,16 @@ import onnx
 import pytest
 from onnx import TensorProto, helper
 
-from livelaban.effort import EffortModel
+from livelaban.effort.features import feature_names
+from livelaban.effort.model import EffortModel
 from livelaban.errors import ModelError
-from livelaban.features import feature_names
-from livelaban.train.export import build_ensemble, numpy_forward, shift_grid, tiny_ensemble, tiny_factors
+from livelaban.train.export import (
+    build_ensemble,
+    numpy_forward,
+    shift_grid,
+    tiny_ensemble,
+    tiny_factors,
+)
 
 
 def test_tiny_ensemble_rates_like_the_numpy_reference():

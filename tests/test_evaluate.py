@@ -13,7 +13,7 @@ from livelaban.evaluate import (
     match,
     table5,
 )
-from livelaban.events import Boundary, Segment
+from livelaban.output.events import Boundary, Segment
 
 # The paper's Table 5 (Bouchard & Badler 2007, section 5)
 MANUAL = [91, 170, 298, 355, 394, 481, 545, 695]

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from livelaban import features as F
+from livelaban.effort import features as F
 from livelaban.errors import BadFrame, LivelabanError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"

@@ -2,8 +2,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from livelaban.drivers.formats.asfamc import (
+    AMC_RATE_HZ,
+    Skeleton,
+    find_skeleton,
+    read_amc,
+    read_asf,
+)
 
-from livelaban.drivers.formats.asfamc import AMC_RATE_HZ, Skeleton, find_skeleton, read_amc, read_asf
 from livelaban.errors import ConfigError, FormatError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu86"

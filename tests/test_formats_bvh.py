@@ -2,9 +2,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from livelaban.drivers.formats.bvh import guess_length_unit, read_bvh, rotation_matrices
 from scipy.spatial.transform import Rotation
 
-from livelaban.drivers.formats.bvh import guess_length_unit, read_bvh, rotation_matrices
 from livelaban.errors import ConfigError, FormatError, LivelabanError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bvh"

@@ -5,11 +5,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from livelaban.drivers.formats import read_recording
 from livelaban.drivers.formats.c3d import read_c3d, write_c3d
+
+from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError, LivelabanError
-from livelaban.frame import Recording
 
 ezc3d = pytest.importorskip("ezc3d")
 

@@ -5,9 +5,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from livelaban.drivers.formats import read_recording
 from livelaban.drivers.formats.trc import read_trc
+
 from livelaban.errors import FormatError, LivelabanError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"

@@ -4,10 +4,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from livelaban.drivers.formats import read_recording
 from livelaban.drivers.formats.c3d import read_c3d
 from livelaban.drivers.formats.tsv import read_tsv, write_tsv
+
 from livelaban.errors import FormatError, LivelabanError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"

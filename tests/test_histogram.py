@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from livelaban.errors import ConfigError, LivelabanError
-from livelaban.histogram import BoundaryHistogram, VoteError, histogram_offline
+from livelaban.segment.histogram import BoundaryHistogram, VoteError, histogram_offline
 
 MIN_LEN, MAX_LEN, SHIFT = 20, 100, 5
 
@@ -159,9 +159,9 @@ def test_offline_checks_and_bad_params():
 def test_docstring_examples():
     import doctest
 
-    import livelaban.histogram
+    import livelaban.segment.histogram
 
-    assert doctest.testmod(livelaban.histogram).failed == 0
+    assert doctest.testmod(livelaban.segment.histogram).failed == 0
 
 
 def test_pickle_mid_stream():
@@ -178,7 +178,7 @@ def test_pickle_mid_stream():
 
 
 def test_segment_votes_weigh_the_start():
-    from livelaban.histogram import segment_votes
+    from livelaban.segment.histogram import segment_votes
 
     votes = segment_votes([3, 5, 9], [30, 40, 50], [1.0, 0.0, 0.5], start_weight=0.25)
     assert votes == [(3, 0.25), (9, 0.125), (30, 1.0), (50, 0.5)]  # a zero-weight segment casts nothing

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from livelaban import kinematics as kin
+from livelaban.effort import kinematics as kin
 from livelaban.errors import BadFrame, LivelabanError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"

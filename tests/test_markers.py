@@ -2,11 +2,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from livelaban.drivers.formats import read_recording
+
+from livelaban.capture.frame import MODEL_POINTS
+from livelaban.capture.markers import (
+    PRESET_NAMES,
+    PRESETS,
+    MarkerMap,
+    name_key,
+    preset_alternatives,
+)
 from livelaban.errors import BadFrame, ConfigError, LivelabanError, MarkerMapError
-from livelaban.frame import MODEL_POINTS
-from livelaban.markers import PRESET_NAMES, PRESETS, MarkerMap, name_key, preset_alternatives
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

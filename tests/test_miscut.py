@@ -73,7 +73,7 @@ def test_the_shipped_model_rates_mis_cut_candidates_less_confidently():
     """On a session it never saw, well-cut candidates (both ends within 3 frames of consecutive transitions)
     outrank mis-cut ones (an end more than 8 frames from every transition) in least-factor confidence (0.83
     here); the model trained on whole strokes alone scored 0.51 on these candidates, chance level."""
-    from livelaban.effort import EffortModel
+    from livelaban.effort.model import EffortModel
 
     model = EffortModel.load()
     points, strokes, meta = session_points(20_003, duration_s=30.0)

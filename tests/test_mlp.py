@@ -1,7 +1,15 @@
 import numpy as np
 import pytest
 
-from livelaban.train.mlp import MLP, accuracy, balanced_weights, fit_mlp, init_mlp, loss_and_grad, one_hot
+from livelaban.train.mlp import (
+    MLP,
+    accuracy,
+    balanced_weights,
+    fit_mlp,
+    init_mlp,
+    loss_and_grad,
+    one_hot,
+)
 from livelaban.train.saliency import ranked_saliency, ruck_saliency, standardise
 
 

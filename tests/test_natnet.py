@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from livelaban.drivers import natnet_protocol as nn
 from livelaban.drivers.base import open_driver
-from livelaban.errors import DriverError, EndOfStream
 from livelaban.drivers.natnet import NatNetSession
+
+from livelaban.errors import DriverError, EndOfStream
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from drivertools import read_frames, wait_until  # noqa: E402
@@ -942,8 +942,9 @@ def test_close_twice_and_read_after_close(peer):
 
 def test_record_writes_a_live_stream_to_c3d(peer, capture, tmp_path):
     """`livelaban record natnet://...`: nothing at first, then frames; the C3D holds them in order."""
-    from livelaban.cli import main
     from livelaban.drivers.formats.c3d import read_c3d
+
+    from livelaban.cli import main
 
     raws = _capture_frames(capture)
     out = tmp_path / "live.c3d"
@@ -1241,6 +1242,7 @@ def test_layouts_name_rigid_body_markers_without_a_marker_set():
 def test_pcap_reader_classic_pcap_and_bad_files(tmp_path, capture):
     dpkt = pytest.importorskip("dpkt")
     from livelaban.drivers.pcap import read_udp
+
     from livelaban.errors import FormatError
 
     # the capture's first frames written again as a classic pcap (Ethernet, IPv4, UDP) and read back

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
-
 from livelaban.drivers import natnet_protocol as nn
 from livelaban.drivers.natnet import NatNetSession, layouts_from
+
 from livelaban.errors import DriverError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "natnet" / "test_data"

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from livelaban.drivers import natnet_protocol as nn
 from livelaban.drivers.natnet import NatNetSession
 

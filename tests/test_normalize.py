@@ -2,11 +2,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from livelaban.drivers.formats import read_recording
+
+from livelaban.capture.markers import MarkerMap
+from livelaban.capture.normalize import Normalizer, normalize_offline
 from livelaban.errors import BadFrame, ConfigError
-from livelaban.markers import MarkerMap
-from livelaban.normalize import Normalizer, normalize_offline
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

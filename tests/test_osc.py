@@ -12,13 +12,13 @@ import time
 from pathlib import Path
 
 import pytest
+from oscpeer import Dump, as_dumped, free_port, needs_oscdump
 from pythonosc import slip
 from pythonosc.osc_message import OscMessage
 
 from livelaban.errors import ConfigError, LivelabanError
-from livelaban.events import Boundary, Segment, Status
-from livelaban.osc import OscSink, build, encode, parse_target
-from oscpeer import Dump, as_dumped, free_port, needs_oscdump
+from livelaban.output.events import Boundary, Segment, Status
+from livelaban.output.osc import OscSink, build, encode, parse_target
 
 PD = shutil.which("pd")
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "osc.md"

@@ -12,19 +12,29 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from livelaban.drivers.base import open_driver
+from livelaban.drivers.osc_in import MarkerAssembler, OscInDriver
+from livelaban.drivers.vmc import (
+    BONE_INDEX,
+    HUMAN_BONES,
+    PARENTS,
+    TOPOLOGICAL,
+    PacketLayout,
+    VmcAssembler,
+    forward_kinematics,
+    forward_kinematics_rows,
+    quat_mul,
+    quat_rotate,
+    split_packet,
+    unit_quaternion,
+)
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message_builder import OscMessageBuilder
 from pythonosc.udp_client import SimpleUDPClient
 from scipy.spatial.transform import Rotation
 
-from livelaban.drivers.base import open_driver
-from livelaban.drivers.osc_in import MarkerAssembler, OscInDriver
-from livelaban.drivers.vmc import (
-    BONE_INDEX, HUMAN_BONES, PARENTS, TOPOLOGICAL, PacketLayout, VmcAssembler, forward_kinematics,
-    forward_kinematics_rows, quat_mul, quat_rotate, split_packet, unit_quaternion,
-)
+from livelaban.capture.markers import MarkerMap
 from livelaban.errors import DriverError, EndOfStream
-from livelaban.markers import MarkerMap
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from drivertools import read_frames, wait_until  # noqa: E402
@@ -912,8 +922,9 @@ def _record_cli(tmp_path, fmt: str, datagrams, first_k: int = 0):
     `datagrams(k)` for k = first_k, first_k + 1, ... at 60 Hz; the C3D read back."""
     import threading
 
-    from livelaban.cli import main
     from livelaban.drivers.formats.c3d import read_c3d
+
+    from livelaban.cli import main
 
     probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     probe.bind(("127.0.0.1", 0))

@@ -13,14 +13,19 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from pythonosc import osc_message
-from pythonosc.parsing import osc_types
-from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
-from pythonosc.osc_message_builder import OscMessageBuilder
-
 from livelaban.drivers.osc_codec import FAST_TAGS, TYPE_TAGS, decode_message
 from livelaban.drivers.osc_in import MarkerAssembler
-from livelaban.drivers.vmc import HUMAN_BONES, MAX_DEPTH, MalformedPacket, VmcAssembler, split_packet
+from livelaban.drivers.vmc import (
+    HUMAN_BONES,
+    MAX_DEPTH,
+    MalformedPacket,
+    VmcAssembler,
+    split_packet,
+)
+from pythonosc import osc_message
+from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
+from pythonosc.osc_message_builder import OscMessageBuilder
+from pythonosc.parsing import osc_types
 
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 SKIPS = ("malformed", "bad_messages", "ignored", "unknown_bones", "new_markers", "empty", "duplicates",

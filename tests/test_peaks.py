@@ -6,8 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from livelaban.errors import BadFrame, ConfigError
-from livelaban.histogram import histogram_offline
-from livelaban.peaks import (
+from livelaban.segment.histogram import histogram_offline
+from livelaban.segment.peaks import (
     ExtremaPicker,
     ThresholdPicker,
     dynamic_threshold,
@@ -255,16 +255,16 @@ def test_bad_input_and_parameters():
 def test_docstring_examples():
     import doctest
 
-    import livelaban.peaks
+    import livelaban.segment.peaks
 
-    assert doctest.testmod(livelaban.peaks).failed == 0
+    assert doctest.testmod(livelaban.segment.peaks).failed == 0
 
 
 @pytest.mark.parametrize("name", ["threshold", "extrema"])
 def test_histogram_to_picker_streaming_with_provisional_tap(name):
     """Votes as the scorer makes them, a histogram, a final picker on its final bins and a provisional
     picker on bin t − 5 at frame t (its end votes complete): each equals its offline picker."""
-    from livelaban.histogram import BoundaryHistogram
+    from livelaban.segment.histogram import BoundaryHistogram
 
     n = 750
     rng = np.random.default_rng(42)
@@ -305,7 +305,7 @@ def test_histogram_to_picker_streaming_with_provisional_tap(name):
 
 def test_pickers_from_config():
     from livelaban.config import config_from_dict
-    from livelaban.peaks import make_pickers
+    from livelaban.segment.peaks import make_pickers
 
     final, prov = make_pickers(config_from_dict({"peaks": {"min_peak": 20.0, "min_gap": 0}}).peaks)
     assert isinstance(final, ThresholdPicker) and (final.window, final.min_peak, final.lag) == (100, 20.0, 50)
@@ -321,7 +321,7 @@ def test_pickers_from_config():
 
 
 def test_pruned_extrema_alternate_and_differ_by_prune(paper_hist):
-    from livelaban.peaks import pruned_extrema
+    from livelaban.segment.peaks import pruned_extrema
 
     pts = pruned_extrema(paper_hist, prune=20.0)
     kinds = [k for _, _, k in pts]
@@ -476,7 +476,7 @@ def test_settled_frame_holds_with_centroid_and_spacing(make):
 
 def test_offline_peaks_follows_the_config():
     from livelaban.config import config_from_dict
-    from livelaban.peaks import SpacedPicker, make_pickers, offline_peaks
+    from livelaban.segment.peaks import SpacedPicker, make_pickers, offline_peaks
 
     cfg = config_from_dict({"peaks": {"method": "extrema", "prune": 10.0, "locate": "centroid",
                                       "min_gap": 20}}).peaks

@@ -11,7 +11,15 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.peers import barbic_pca, barbic_ppca, bocpd, common, data, kinematic, offline_cpd  # noqa: E402
+from bench.peers import (  # noqa: E402
+    barbic_pca,
+    barbic_ppca,
+    bocpd,
+    common,
+    data,
+    kinematic,
+    offline_cpd,
+)
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 CMU = SHARED / "cmu86"

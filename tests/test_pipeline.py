@@ -9,18 +9,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from livelaban.drivers.base import open_driver
 from livelaban.drivers.replay import ReplayDriver
-from livelaban.events import Boundary, Segment, Status
-from livelaban.osc import OscSink, encode
-from livelaban.peaks import offline_peaks
-from livelaban.pipeline import Pipeline
-from livelaban.histogram import histogram_offline, segment_votes
-from livelaban.scorer import classify, score_offline
-from livelaban.wiring import chain_factory
 from oscpeer import Dump, as_dumped, needs_oscdump
 from tinymodel import DEMO, demo_setup
+
+from livelaban.output.events import Boundary, Segment, Status
+from livelaban.output.osc import OscSink, encode
+from livelaban.pipeline import Pipeline
+from livelaban.segment.histogram import histogram_offline, segment_votes
+from livelaban.segment.peaks import offline_peaks
+from livelaban.segment.scorer import classify, score_offline
+from livelaban.wiring import chain_factory
 
 ROOT = Path(__file__).resolve().parents[1]
 END_S = 24.0  # the first 24 s of the demo session: 720 model frames

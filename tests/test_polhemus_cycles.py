@@ -15,9 +15,9 @@ from hypothesis import strategies as st
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from emulators import PolhemusCore  # noqa: E402
-
 from livelaban.drivers import polhemus_protocol as ph  # noqa: E402
 from livelaban.drivers.serial_trackers import PolhemusSession  # noqa: E402
+
 from livelaban.errors import DriverError  # noqa: E402
 
 

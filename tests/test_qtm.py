@@ -12,15 +12,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from livelaban.drivers import qtm_protocol as qp
 from livelaban.drivers.base import open_driver
 from livelaban.drivers.qtm import QtmDriver, QtmSession
+
 from livelaban.errors import DriverError, EndOfStream
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from drivertools import read_frames, wait_until  # noqa: E402
 import qtm_server as srv  # noqa: E402  (the test server lives beside the tests)
+from drivertools import read_frames, wait_until  # noqa: E402
 
 qtm_rt = pytest.importorskip("qtm_rt")
 from qtm_rt.packet import QRTPacket, RTheader  # noqa: E402
@@ -694,8 +694,9 @@ def test_close_twice_and_read_after_close(server):
 
 def test_record_writes_a_live_qtm_stream_to_c3d(serve, tmp_path):
     """`livelaban record qtm://...` collects the stream into a C3D that replays the same frames."""
-    from livelaban.cli import main
     from livelaban.drivers.formats.c3d import read_c3d
+
+    from livelaban.cli import main
 
     script = srv.make_script(n_frames=60, n_markers=5)
     out = tmp_path / "live.c3d"

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from livelaban.drivers import qtm_protocol as qp
 from livelaban.drivers.qtm import QtmSession
+
 from livelaban.errors import DriverError
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

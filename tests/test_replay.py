@@ -6,14 +6,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from livelaban.cli import main
 from livelaban.drivers.base import Driver, open_driver
 from livelaban.drivers.formats import read_recording
 from livelaban.drivers.formats.c3d import write_c3d
 from livelaban.drivers.replay import ReplayDriver, record_stream, split_performers
+
+from livelaban.capture.frame import Recording
+from livelaban.cli import main
 from livelaban.errors import DriverError, EndOfStream, FormatError
-from livelaban.frame import Recording
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 TENNIS = DATA / "c3d" / "ktk_kinematics_tennis_serve.c3d"

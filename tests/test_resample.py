@@ -3,11 +3,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from livelaban.drivers.formats import read_recording
+
+from livelaban.capture.markers import MarkerMap
+from livelaban.capture.resample import Resampler, bridge_span_s, resample_offline
 from livelaban.errors import BadFrame, ConfigError
-from livelaban.markers import MarkerMap
-from livelaban.resample import Resampler, bridge_span_s, resample_offline
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

@@ -4,8 +4,8 @@ import tracemalloc
 import numpy as np
 import pytest
 
+from livelaban.capture.ring import RingBuffer
 from livelaban.errors import BadFrame, ConfigError
-from livelaban.ring import RingBuffer
 
 
 def frame(i: int) -> np.ndarray:

@@ -4,7 +4,7 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
-from livelaban.scorer import IncrementalScorer, classify, score_offline
+from livelaban.segment.scorer import IncrementalScorer, classify, score_offline
 from livelaban.train.export import build_ensemble, shift_grid, tiny_factors
 
 

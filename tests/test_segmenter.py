@@ -3,15 +3,22 @@ offline picker. Same boundaries, same histogram, and a reset then a replay gives
 
 import numpy as np
 import pytest
-
-from livelaban.effort import EffortModel
-from livelaban.events import Boundary, Segment
-from livelaban.features import FeatureStream
-from livelaban.histogram import histogram_offline
-from livelaban.peaks import ExtremaPicker, ThresholdPicker, extrema_peaks, make_picker, spaced_peaks, threshold_peaks
-from livelaban.scorer import IncrementalScorer, score_offline
-from livelaban.segmenter import Segmenter
 from tinymodel import feature_rows, fitted_tiny_ensemble
+
+from livelaban.effort.features import FeatureStream
+from livelaban.effort.model import EffortModel
+from livelaban.output.events import Boundary, Segment
+from livelaban.segment.histogram import histogram_offline
+from livelaban.segment.peaks import (
+    ExtremaPicker,
+    ThresholdPicker,
+    extrema_peaks,
+    make_picker,
+    spaced_peaks,
+    threshold_peaks,
+)
+from livelaban.segment.scorer import IncrementalScorer, score_offline
+from livelaban.segment.segmenter import Segmenter
 
 
 def _motion(n: int, seed: int) -> np.ndarray:
@@ -159,8 +166,8 @@ def test_start_weight_online_equals_offline(model):
     weight, the end-vote histogram of the provisional picker is unchanged, and the boundaries are the
     offline picker's."""
     from livelaban.errors import ConfigError
-    from livelaban.histogram import segment_votes
-    from livelaban.scorer import classify
+    from livelaban.segment.histogram import segment_votes
+    from livelaban.segment.scorer import classify
 
     points = _motion(700, seed=5)
     picker = make_picker("threshold", min_peak=8.0, locate="centroid", min_gap=20)

@@ -13,12 +13,12 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from drivertools import wait_until  # noqa: E402
 from emulators import FlockCore, PolhemusCore, PtyPair, SerialEmulator, sent_samples  # noqa: E402
-
 from livelaban.drivers import fob_protocol as fob  # noqa: E402
 from livelaban.drivers import open_driver  # noqa: E402
 from livelaban.drivers.serial_trackers import SerialTrackerDriver  # noqa: E402
+
+from livelaban.capture.markers import MarkerMap  # noqa: E402
 from livelaban.errors import DriverError, EndOfStream  # noqa: E402
-from livelaban.markers import MarkerMap  # noqa: E402
 
 pytestmark = pytest.mark.skipif(shutil.which("socat") is None, reason="socat is not installed (apt-get install socat)")
 
@@ -402,8 +402,9 @@ def test_record_stream_to_c3d(rigs, tmp_path):
 
 def _record_cli(tmp_path, core, query: str, n_frames: int):
     """`livelaban record serial://<pty>?<query> out.c3d --frames n` against `core` on the far side; the C3D."""
-    from livelaban.cli import main
     from livelaban.drivers.formats import read_recording
+
+    from livelaban.cli import main
 
     pair = PtyPair()
     emu = SerialEmulator(core, pair.device_path)

@@ -7,10 +7,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from livelaban.capture.markers import MarkerMap
 from livelaban.errors import LivelabanError
-from livelaban.markers import MarkerMap
 from livelaban.train.corpus import sample_performer
-from livelaban.train.session import MARKER_NAMES, generate_session, main, transitions, write_demo
+from livelaban.train.session import (
+    MARKER_NAMES,
+    generate_session,
+    main,
+    transitions,
+    write_demo,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -92,8 +98,8 @@ def test_the_arm_is_rigid_and_continuous(quiet):
 def test_strokes_carry_their_effort_through_the_pipeline_stages(noisy):
     """Marker mapping and the 30 Hz resampler, then the descriptors of each true stroke: at each factor's
     poles (|effort| >= 0.6) the medians order as LMA says, although every stroke mixes all four factors."""
-    from livelaban.descriptors import descriptors
-    from livelaban.resample import resample_offline
+    from livelaban.capture.resample import resample_offline
+    from livelaban.effort.descriptors import descriptors
 
     rec, _ = noisy
     p30 = resample_offline(np.arange(rec.n_frames) / rec.rate_hz, _model_points(rec), rate_hz=30.0,

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from livelaban.drivers import fob_protocol as fob
 from livelaban.drivers import polhemus_protocol as ph
 from livelaban.drivers.serial_trackers import FobSession, PolhemusSession

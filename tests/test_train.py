@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from livelaban.cli import main
-from livelaban.effort import EffortModel
+from livelaban.effort.model import EffortModel
 from livelaban.train.mlp import MLP, init_mlp
 from livelaban.train.pipeline import (
     QUICK,

@@ -14,10 +14,10 @@ import usb.core
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from drivertools import wait_until  # noqa: E402
 from emulators import FlockCore, PolhemusCore, TrackerUsbBackend, sent_samples  # noqa: E402
-
 from livelaban.drivers import fob_protocol as fob  # noqa: E402
 from livelaban.drivers.base import driver_class  # noqa: E402
 from livelaban.drivers.usb_trackers import UsbTrackerDriver  # noqa: E402
+
 from livelaban.errors import DriverError  # noqa: E402
 
 INCH_M = 0.0254
@@ -300,9 +300,9 @@ def test_livelaban_record_cli_over_usb(kind, tmp_path, monkeypatch):
     lookup (`usb.core.find` asks libusb1 first) is pointed at the device-side backend; the CLI, the driver and
     `usb.core.find` run unchanged."""
     import usb.backend.libusb1
+    from livelaban.drivers.formats import read_recording
 
     from livelaban.cli import main
-    from livelaban.drivers.formats import read_recording
 
     make_core, _ = USB_PEERS[kind]
     core = make_core()

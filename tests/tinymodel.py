@@ -6,16 +6,16 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-
-from livelaban.config import config_from_dict
 from livelaban.drivers.formats import read_recording
-from livelaban.effort import EffortModel
-from livelaban.features import FeatureStream, batch_features, feature_names
-from livelaban.histogram import histogram_offline
-from livelaban.markers import MarkerMap
-from livelaban.normalize import normalize_offline
-from livelaban.resample import resample_offline
-from livelaban.scorer import score_offline
+
+from livelaban.capture.markers import MarkerMap
+from livelaban.capture.normalize import normalize_offline
+from livelaban.capture.resample import resample_offline
+from livelaban.config import config_from_dict
+from livelaban.effort.features import FeatureStream, batch_features, feature_names
+from livelaban.effort.model import EffortModel
+from livelaban.segment.histogram import histogram_offline
+from livelaban.segment.scorer import score_offline
 from livelaban.train.export import FactorModel, build_ensemble, shift_grid, tiny_factors
 from livelaban.train.mlp import MLP
 from livelaban.wiring import load_model

@@ -3,10 +3,10 @@ relative, heading-normalised), the livelaban model points, and the CMU `4d/` joi
 
 Whole-body joint positions, per recording (`joint_positions`):
 1. `livelaban.drivers.formats.read_recording` (ASF/AMC by forward kinematics, C3D markers as they are);
-2. `livelaban.resample.resample_offline` to 30 Hz, the joints taken four at a time in rows 0..3 of its
+2. `livelaban.capture.resample.resample_offline` to 30 Hz, the joints taken four at a time in rows 0..3 of its
    `[n, 5, 3]` input (row 4, the centroid it recomputes, is dropped): every joint is interpolated exactly as
    livelaban interpolates its model points, gaps bridged by the same rule;
-3. the heading and scale of `livelaban.normalize.normalize_offline` on livelaban's own five model points
+3. the heading and scale of `livelaban.capture.normalize.normalize_offline` on livelaban's own five model points
    (`MarkerMap.from_names`, resampled the same way): sternum→shoulder direction averaged causally over the
    last 30 frames is +x, up is +y, the unit is the arm length. `normalize_offline` maps row 4 of its input
    linearly (``(p - sternum) @ M_k``) without using it for its estimates, so the basis `M_k` of every frame
@@ -26,11 +26,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
 from livelaban.drivers.formats import read_recording
-from livelaban.markers import MarkerMap
-from livelaban.normalize import normalize_offline
-from livelaban.resample import resample_offline
+
+from livelaban.capture.markers import MarkerMap
+from livelaban.capture.normalize import normalize_offline
+from livelaban.capture.resample import resample_offline
 
 ROOT = Path(__file__).resolve().parents[2]
 SHARED = ROOT.parent / "shared" / "data"

@@ -19,8 +19,8 @@ from __future__ import annotations
 import importlib
 from pathlib import Path
 
+from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError, LivelabanError
-from livelaban.frame import Recording
 
 # Metres per unit, under the spellings files use.
 LENGTH_UNITS_M = {

@@ -23,11 +23,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
 from livelaban.drivers.formats._text import read_text
 from livelaban.drivers.formats.bvh import LENGTH_UNITS_M, length_unit, rotation_matrices
+
+from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
-from livelaban.frame import Recording
 
 AMC_RATE_HZ = 120.0  # the CMU database's capture rate; AMC files do not store one
 DEFAULT_LENGTH_UNIT = "in"  # the Acclaim/CMU unit of 1 / `:units length` file units

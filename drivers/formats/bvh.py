@@ -18,10 +18,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
 from livelaban.drivers.formats._text import read_text
+
+from livelaban.capture.frame import Recording
 from livelaban.errors import ConfigError, FormatError
-from livelaban.frame import Recording
 
 # Metres per file unit.
 LENGTH_UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}

@@ -20,10 +20,10 @@ import struct
 from pathlib import Path
 
 import numpy as np
-
 from livelaban.drivers.formats import LENGTH_UNITS_M
+
+from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
-from livelaban.frame import Recording
 
 _KEY = 0x50  # byte 2 of every C3D file
 _PROCESSORS = {84: "intel", 85: "dec", 86: "mips"}

@@ -17,11 +17,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
 from livelaban.drivers.formats import unit_scale_m
 from livelaban.drivers.formats._text import number, read_text
+
+from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
-from livelaban.frame import Recording
 
 _HEADER_KEYS = ("DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units")
 

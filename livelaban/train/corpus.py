@@ -28,7 +28,7 @@ from scipy.ndimage import gaussian_filter1d
 from livelaban.errors import LivelabanError
 
 FPS = 30.0
-FACTOR_NAMES = ("space", "time", "weight", "flow")  # = livelaban.events.FACTORS
+FACTOR_NAMES = ("space", "time", "weight", "flow")  # = livelaban.output.events.FACTORS
 
 # Paper Table 2 (direction, reach, form), in its order.
 PRIMITIVES: tuple[str, ...] = (
@@ -517,7 +517,7 @@ def _pose(plan: _Plan, performer: Performer, tau: np.ndarray, t_s: np.ndarray, p
 
 # The body frame (x right, y up, z forward) is left-handed; a real person in a right-handed Y-up room with
 # the right side at +x faces -z (forward = up x right). Flipping z makes the performer a person, not a mirror
-# image, so that `livelaban.normalize` recovers the body frame from the data as it does for real captures.
+# image, so that `livelaban.capture.normalize` recovers the body frame from the data as it does for real captures.
 BODY_TO_WORLD = np.array([1.0, 1.0, -1.0])
 
 

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from livelaban.events import FACTORS
+from livelaban.output.events import FACTORS
 from livelaban.train.mlp import MLP, init_mlp
 
 CLASSES = ("indulging", "neutral", "condensing")
@@ -369,10 +369,10 @@ def tiny_factors(n_features: int, *, n_variants: int = 121, seed: int = 0) -> li
 def tiny_ensemble(n_features: int, *, n_variants: int = 121, seed: int = 0, layout: str = DEFAULT_LAYOUT) -> bytes:
     """A TINY random ensemble over a seeded choice of `n_features` real feature names (a test fixture).
 
-    Its `feature_index` is a sorted random subset of `livelaban.features.feature_names()`, so it loads in
+    Its `feature_index` is a sorted random subset of `livelaban.effort.features.feature_names()`, so it loads in
     `EffortModel` like the shipped model; shifts are the grid [-r, r]^2 with (2r+1)^2 = `n_variants`.
     """
-    from livelaban.features import feature_names
+    from livelaban.effort.features import feature_names
 
     names = feature_names()
     if n_features > len(names):

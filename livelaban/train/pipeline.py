@@ -29,9 +29,14 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from livelaban.events import FACTORS
+from livelaban.output.events import FACTORS
 from livelaban.train import miscut
-from livelaban.train.export import FactorModel, build_ensemble, numpy_forward, shift_grid
+from livelaban.train.export import (
+    FactorModel,
+    build_ensemble,
+    numpy_forward,
+    shift_grid,
+)
 from livelaban.train.mlp import MLP, balanced_weights, fit_mlp, one_hot
 from livelaban.train.saliency import ranked_saliency
 
@@ -271,7 +276,7 @@ def fit_factor(
 
 def valid_range(n_frames: int) -> tuple[int, int]:
     """First and last frame of a take whose kinematics rows are complete (the filters' support)."""
-    from livelaban import kinematics
+    from livelaban.effort import kinematics
 
     return kinematics.BACK - 1, n_frames - kinematics.LAG - 1
 
@@ -281,7 +286,7 @@ def segment_features(points, starts, ends, select, counter: dict | None = None) 
 
     `counter["clipped"]` counts the segments whose start or end had to be clipped (too few rest frames).
     """
-    from livelaban.features import batch_features
+    from livelaban.effort.features import batch_features
 
     lo, hi = valid_range(len(points))
     starts, ends = np.asarray(starts), np.asarray(ends)
@@ -355,8 +360,8 @@ def _check_sessions(s: TrainSettings, seed: int, factors: list[FactorModel], shi
 
 def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = None, settings: TrainSettings | None = None) -> TrainResult:
     """Train the Effort ensemble from the generated corpus; deterministic for a given seed and machine."""
-    from livelaban.features import feature_names
-    from livelaban.normalize import normalize_offline
+    from livelaban.capture.normalize import normalize_offline
+    from livelaban.effort.features import feature_names
     from livelaban.train.corpus import generate_corpus
 
     s = settings or (QUICK if quick else FULL)

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from livelaban.capture.frame import Recording
 from livelaban.errors import LivelabanError
-from livelaban.frame import Recording
 from livelaban.train.corpus import (
     BODY_TO_WORLD,
     FPS,
@@ -182,9 +182,9 @@ def session_points(
     """A generated session as the model sees it: model points `[n, 5, 3]` at `rate_hz` through the offline
     references of marker map, resampler and normaliser (the defaults are `config.yaml`'s), its stroke
     boundaries [start_1, end_1, ...] and its strokes (`Recording.meta["strokes"]`)."""
-    from livelaban.markers import MarkerMap
-    from livelaban.normalize import normalize_offline
-    from livelaban.resample import resample_offline
+    from livelaban.capture.markers import MarkerMap
+    from livelaban.capture.normalize import normalize_offline
+    from livelaban.capture.resample import resample_offline
 
     rec, boundaries = generate_session(seed=seed, duration_s=duration_s)
     mm = MarkerMap.from_names(rec.marker_names)

@@ -24,9 +24,9 @@ from collections import deque
 import numpy as np
 
 from livelaban.errors import ConfigError
-from livelaban.events import Boundary, Segment
-from livelaban.histogram import BoundaryHistogram
-from livelaban.scorer import IncrementalScorer
+from livelaban.output.events import Boundary, Segment
+from livelaban.segment.histogram import BoundaryHistogram
+from livelaban.segment.scorer import IncrementalScorer
 
 
 class Segmenter:

@@ -33,7 +33,7 @@ from pythonosc import slip
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from livelaban.errors import ConfigError, LivelabanError
-from livelaban.events import FACTORS, Boundary, Segment, Status
+from livelaban.output.events import FACTORS, Boundary, Segment, Status
 
 DEFAULT_PREFIX = "/livelaban"
 BOUNDARY_STATUSES = ("provisional", "final", "retracted")

@@ -11,7 +11,7 @@ identity). `per_variant` tells which kind of prepared row a model gives.
 
 Examples:
     >>> import numpy as np
-    >>> from livelaban.effort import EffortModel
+    >>> from livelaban.effort.model import EffortModel
     >>> model = EffortModel.load()  # the model shipped in livelaban/models/effort.onnx
     >>> x = np.zeros((81, model.n_variants, len(model.feature_index)), np.float32)
     >>> model.rate(x).shape
@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from livelaban.errors import ModelError
-from livelaban.events import FACTORS
+from livelaban.output.events import FACTORS
 
 CLASSES = ("indulging", "neutral", "condensing")
 FORMAT_V1 = "livelaban-effort-ensemble/1"  # one input X [B, N, F] -> S
@@ -68,7 +68,7 @@ class EffortModel:
 
     Attributes:
         feature_names: the F input features' names, in column order.
-        feature_index: [F] int indices of those features in `livelaban.features.feature_names()`.
+        feature_index: [F] int indices of those features in `livelaban.effort.features.feature_names()`.
         shifts: [N, 2] int boundary shifts (ds, de); variant k rates [s + ds_k, e + de_k].
         n_variants: N.
         per_variant: whether a prepared row holds one slice per variant (format 3).
@@ -190,7 +190,7 @@ class EffortModel:
         self._no_g = np.zeros((0, n_var, self.n_prepared), np.float32)
 
     def _check_features(self) -> None:
-        from livelaban.features import feature_names
+        from livelaban.effort.features import feature_names
 
         names = feature_names()
         idx = self.feature_index
@@ -200,7 +200,7 @@ class EffortModel:
             if names[i] != name:
                 raise ModelError(
                     f"{self.source}: input column {col} is feature {name!r} in the model but feature {i} "
-                    f"is {names[i]!r} in livelaban.features (model built for other features?)"
+                    f"is {names[i]!r} in livelaban.effort.features (model built for other features?)"
                 )
 
     def rate(self, x: np.ndarray) -> np.ndarray:

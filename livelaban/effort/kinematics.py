@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import savgol_coeffs
 
+from livelaban.capture.frame import MODEL_POINTS
 from livelaban.errors import BadFrame, LivelabanError
-from livelaban.frame import MODEL_POINTS
 
 SG_WINDOW = 9  # frames in the Savitzky-Golay window
 SG_ORDER = 3  # cubic: the third derivative (jerk, for torsion) is the highest it gives

@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from livelaban import kinematics as kin
+from livelaban.capture.frame import MODEL_POINTS
+from livelaban.capture.ring import RingBuffer
+from livelaban.effort import kinematics as kin
 from livelaban.errors import BadFrame, LivelabanError
-from livelaban.frame import MODEL_POINTS
-from livelaban.ring import RingBuffer
 
 MASKS = ("front", "back", "center", "even", "zc_boundary")
 SCALARS = ("mean", "max", "min", "sum")

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from livelaban.capture.frame import MODEL_POINTS
 from livelaban.errors import BadFrame, ConfigError, MarkerMapError
-from livelaban.frame import MODEL_POINTS
 
 MAPPED_POINTS = MODEL_POINTS[:4]  # wrist, elbow, shoulder, sternum; the centroid is derived
 SIDES = ("right", "left")

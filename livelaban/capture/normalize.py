@@ -27,8 +27,8 @@ import math
 
 import numpy as np
 
+from livelaban.capture.frame import UP_AXES
 from livelaban.errors import BadFrame, ConfigError
-from livelaban.frame import UP_AXES
 
 _MIN_LATERAL_M = 1e-6  # a shoulder closer to the vertical through the sternum gives no heading
 

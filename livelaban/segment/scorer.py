@@ -9,7 +9,7 @@ completed; `FeatureStream.lag` frames behind the newest input)::
     variant k:      [s + ds_k, e0 + de_k]  read from the feature rows of end e0 + de_k, length L + de_k - ds_k
 
 Nothing already rated is rated again: each segment is rated exactly once, when its last variant is in.
-With a model that has `prepare` and `rate_prepared` (`livelaban.effort.EffortModel`), each new feature row
+With a model that has `prepare` and `rate_prepared` (`livelaban.effort.model.EffortModel`), each new feature row
 is prepared once as it enters the cache (for the shipped model: every variant net's first layer on it) and
 the rest of the nets runs on gathered prepared rows; any other model gets the gathered feature rows
 through `rate`.
