@@ -52,11 +52,11 @@ def _chain(info, frames) -> tuple[int, int]:
     ring = RingBuffer(capacity=256)
     n_out = 0
     for f in frames:
-        for k, p in rs.process(f.t_s, mm.apply(f.positions)):
-            ring.push(k, nz.process(p))
+        for k, p in rs.process((f.t_s, mm.apply(f.positions))):
+            ring.push(k, nz.apply(p))
             n_out += 1
     for k, p in rs.flush():
-        ring.push(k, nz.process(p))
+        ring.push(k, nz.apply(p))
         n_out += 1
     return len(frames), n_out
 
@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     mapped = [mm.apply(p) for p in pos]
     times = [f.t_s for f in frames]
     rs = Resampler(source_rate_hz=info.rate_hz)
-    resampled = [p for t_s, q in zip(times, mapped) for _, p in rs.process(t_s, q)]
+    resampled = [p for t_s, q in zip(times, mapped) for _, p in rs.process((t_s, q))]
     stages = {
         "MarkerMap.apply": (lambda: [mm.apply(p) for p in pos], len(pos)),
         "Resampler.process": (lambda: _resample(info.rate_hz, times, mapped), len(pos)),
@@ -121,13 +121,13 @@ def main(argv: list[str] | None = None) -> int:
 def _resample(rate_hz, times, mapped):
     rs = Resampler(source_rate_hz=rate_hz)
     for t_s, q in zip(times, mapped):
-        rs.process(t_s, q)
+        rs.process((t_s, q))
 
 
 def _normalise(up_axis, points):
     nz = Normalizer(up_axis=up_axis)
     for p in points:
-        nz.process(p)
+        nz.apply(p)
 
 
 def _push(points):

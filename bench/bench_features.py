@@ -36,7 +36,7 @@ def time_stream(points: np.ndarray, select) -> tuple[np.ndarray, np.ndarray]:
     wall, cpu = [], []
     for frame in points:
         t0, c0 = time.perf_counter(), time.process_time()
-        fs.process(frame)
+        fs.push(frame)
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
     return np.array(wall[200:]) * 1e3, np.array(cpu[200:]) * 1e3

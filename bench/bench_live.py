@@ -75,16 +75,16 @@ def main(argv: list[str] | None = None) -> int:
     mm = MarkerMap.from_names(info.marker_names)
     rs = Resampler(source_rate_hz=info.rate_hz)
     nm = Normalizer(up_axis=info.up_axis)
-    pts = [nm.process(p) for f in frames for _, p in rs.process(f.t_s, mm.apply(f.positions))]
+    pts = [nm.apply(p) for f in frames for _, p in rs.process((f.t_s, mm.apply(f.positions)))]
     seg = build_segmenter(cfg, model)
     t_feat, t_score, t_rest = [], [], []
     for k, p in enumerate(pts):
         t0 = time.perf_counter()
-        out = seg.features.process(p)
+        out = seg.features.push(p)
         t1 = time.perf_counter()
         if out is None:
             continue
-        scored = seg.scorer.process(*out)
+        scored = seg.scorer.score(*out)
         t2 = time.perf_counter()
         t_feat.append((t1 - t0) * 1e3)
         t_score.append((t2 - t1) * 1e3)
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     seg.reset()
     for k, p in enumerate(pts):  # the full segmenter, to get histogram + picker by difference
         t0 = time.perf_counter()
-        seg.process(k, p)
+        seg.process((k, p))
         t_rest.append((time.perf_counter() - t0) * 1e3)
 
     budget_ms = 1000.0 / cfg.resample.rate_hz

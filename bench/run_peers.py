@@ -54,9 +54,9 @@ class _TimedSegmenter:
         object.__setattr__(self, "_inner", inner)
         object.__setattr__(self, "times_s", [])
 
-    def process(self, k, points):
+    def process(self, item):
         t0 = time.perf_counter()
-        out = self._inner.process(k, points)
+        out = self._inner.process(item)
         self.times_s.append(time.perf_counter() - t0)
         return out
 
@@ -86,7 +86,7 @@ def run_livelaban(path: Path, cfg, model) -> PeerRun:
 
     t0 = time.perf_counter()
     with open_driver(f"replay:{path}?speed=0") as driver:
-        events = Pipeline(driver, make_chain, [], status_interval_s=1e9).run()
+        events = list(Pipeline(driver, make_chain, [], status_interval_s=1e9).run())
     total = time.perf_counter() - t0
     finals = [e for e in events if isinstance(e, Boundary) and e.status == "final"]
     times = timed[0].times_s if timed else []

@@ -76,7 +76,7 @@ def run(url: str, cfg, model):
     t0 = time.perf_counter()
     with open_driver(url) as driver:
         pipe = Pipeline(driver, chain_factory(cfg, model), [], status_interval_s=1e9)
-        events = pipe.run()
+        events = list(pipe.run())
     n_frames = max(c.n_model_frames for c in pipe.chains.values())
     return events, n_frames, time.perf_counter() - t0
 

@@ -74,7 +74,7 @@ def _segment_run(args: argparse.Namespace, *, keep_trace: bool = False):
     with open_driver(_source_url(args.file, speed0=True)) as driver:
         pipe = Pipeline(driver, chain_factory(cfg, model, keep_trace=keep_trace), [], status_interval_s=1e9,
                         strict=True)
-        events = pipe.run()
+        events = list(pipe.run())
     return pipe, events, cfg
 
 
@@ -112,7 +112,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             shown[0] = len(pipe.errors)
 
         try:
-            pipe.run(duration_s=args.duration_s, on_status=on_status)
+            for _ in pipe.run(duration_s=args.duration_s, on_status=on_status):
+                pass  # the sinks have every event; nothing is kept
         finally:
             if osc is not None:
                 osc.close()

@@ -12,46 +12,65 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from livelaban.capture.frame import Frame, StreamInfo
-from livelaban.errors import BadFrame, LivelabanError
-from livelaban.output.events import Status
+from livelaban.errors import BadFrame, EndOfStream, InvariantError, LivelabanError
+from livelaban.output.events import Event, Status
+from livelaban.segment.segmenter import Segmenter
+from livelaban.stage import Sink, Stage
 
 
 @dataclass
 class Chain:
-    """The stages of one performer between a driver's frames and its segmenter."""
+    """The stages of one performer between a driver's frames and the events: itself a `Stage[Frame, Event]`.
+
+    marker map (`Frame.positions` → model points) → resampler (source rate → model rate) → normaliser →
+    segmenter; each a `livelaban.stage.Stage`.
+    """
 
     info: StreamInfo
-    marker_map: object
-    resampler: object
-    normalizer: object
-    segmenter: object
+    marker_map: Stage[np.ndarray, np.ndarray]
+    resampler: Stage[tuple[float, np.ndarray], tuple[int, np.ndarray]]
+    normalizer: Stage[np.ndarray, np.ndarray]
+    segmenter: Segmenter
     n_model_frames: int = 0
     first_t_s: float | None = None
 
-    def process(self, frame: Frame) -> list:
+    @property
+    def lag(self) -> int:
+        """Model frames from a frame's arrival to its final boundary decision at the earliest."""
+        return int(self.resampler.lag) + int(self.segmenter.lag)
+
+    def process(self, frame: Frame, /) -> list[Event]:
         frame.check(self.info.n_markers)
         if self.first_t_s is None:  # model frame 0 is the stream's first frame, as the resampler counts
             self.first_t_s = self.segmenter.time_origin_s = frame.t_s
-        points = self.marker_map.apply(frame.positions)
-        events: list = []
-        for k, resampled in self.resampler.process(frame.t_s, points):
-            events += self.segmenter.process(k, self.normalizer.process(resampled))
+        events: list[Event] = []
+        for points in self.marker_map.process(frame.positions):
+            events += self._model_frames(self.resampler.process((frame.t_s, points)))
+        return events
+
+    def _model_frames(self, resampled: list[tuple[int, np.ndarray]]) -> list[Event]:
+        events: list[Event] = []
+        for k, points in resampled:
+            for normalised in self.normalizer.process(points):
+                events += self.segmenter.process((k, normalised))
             self.n_model_frames = k + 1
         return events
 
-    def flush(self) -> list:
+    def flush(self) -> list[Event]:
         """End of stream: the resampler's held frames, then what the segmenter still holds."""
-        events: list = []
-        for k, resampled in self.resampler.flush():
-            events += self.segmenter.process(k, self.normalizer.process(resampled))
-            self.n_model_frames = k + 1
-        return events + self.segmenter.flush()
+        return self._model_frames(self.resampler.flush()) + self.segmenter.flush()
+
+    def reset(self) -> None:
+        """A new take: every stage as built."""
+        for stage in (self.marker_map, self.resampler, self.normalizer, self.segmenter):
+            stage.reset()
+        self.n_model_frames, self.first_t_s = 0, None
 
 
 @dataclass
@@ -71,7 +90,7 @@ class Pipeline:
     and its frames are skipped while the other performers go on (a live rig).
     """
 
-    def __init__(self, driver, make_chain: Callable[[StreamInfo], Chain], sinks: list, *,
+    def __init__(self, driver, make_chain: Callable[[StreamInfo], Chain], sinks: list[Sink], *,
                  status_interval_s: float = 1.0, read_timeout_s: float = 0.1,
                  clock: Callable[[], float] = time.monotonic, strict: bool = False) -> None:
         self.strict = strict
@@ -84,7 +103,7 @@ class Pipeline:
         self.errors: list[str] = []  # first messages of each kind of skip, for the log
         self.stopped = False
 
-    def _emit(self, events: list) -> None:
+    def _emit(self, events: list[Event]) -> None:
         for ev in events:
             self.counters["events"] += 1
             for sink in self.sinks:
@@ -107,7 +126,7 @@ class Pipeline:
             chain = self.chains[performer] = self.make_chain(info)
         return chain
 
-    def step(self, frame: Frame) -> list:
+    def step(self, frame: Frame) -> list[Event]:
         """Process one driver frame; return its events (already sent to the sinks)."""
         self.counters["frames"] += 1
         try:
@@ -115,6 +134,8 @@ class Pipeline:
             if chain is None:
                 raise BadFrame(f"frame {frame.index}: unknown performer {frame.performer!r}")
             events = chain.process(frame)
+        except InvariantError:
+            raise  # a bug, not bad input: never counted as a skipped frame
         except BadFrame as exc:
             self.counters["skipped"] += 1
             self._note(str(exc))
@@ -142,11 +163,10 @@ class Pipeline:
         )
 
     def run(self, *, max_frames: int | None = None, duration_s: float | None = None,
-            on_status: Callable[[Status], None] | None = None) -> list:
-        """Run until the stream ends (or `max_frames`, `duration_s`, or `stop()`); return every event."""
-        from livelaban.errors import EndOfStream
-
-        events: list = []
+            on_status: Callable[[Status], None] | None = None) -> Iterator[Event]:
+        """Run until the stream ends (or `max_frames`, `duration_s`, or `stop()`), yielding each event as it is
+        decided (after the sinks have it; status events go to the sinks and `on_status` only). Nothing is
+        kept: a run of days holds only the chains' bounded state."""
         start = last_status = self.clock()
         window = _Window()
         n = 0
@@ -156,9 +176,10 @@ class Pipeline:
             except EndOfStream:
                 break
             now = self.clock()
+            events: list[Event] = []
             if frame is not None:
-                events += self.step(frame)
-                done = self.clock()
+                events = self.step(frame)
+                done = self.clock()  # before the caller sees the events: their handling is not the loop's
                 lat = (done - frame.recv_s) * 1e3
                 window.frames += 1
                 window.latencies_ms.append(lat)
@@ -171,6 +192,7 @@ class Pipeline:
                 if on_status is not None:
                     on_status(st)
                 window, last_status = _Window(), now
+            yield from events
             if (max_frames is not None and n >= max_frames) or (
                 duration_s is not None and now - start >= duration_s
             ):
@@ -178,8 +200,7 @@ class Pipeline:
         for chain in self.chains.values():
             tail = chain.flush()
             self._emit(tail)
-            events += tail
-        return events
+            yield from tail
 
     def stop(self) -> None:
         """Ask `run` to return after the current frame (from a signal handler or another thread)."""

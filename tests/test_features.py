@@ -139,7 +139,7 @@ def _stream(p, select, min_len=10, max_len=110):
     fs = F.FeatureStream(select=select, min_len=min_len, max_len=max_len)
     out = {}
     for frame in p:
-        r = fs.process(frame)
+        r = fs.push(frame)
         if r is not None:
             out[r[0]] = r[1]
     return fs, out
@@ -181,7 +181,7 @@ def test_stream_shape_reset_and_short_segments(synthetic):
     fs.reset()
     again = {}
     for frame in synthetic[:200]:
-        r = fs.process(frame)
+        r = fs.push(frame)
         if r is not None:
             again[r[0]] = r[1]
     np.testing.assert_array_equal(again[150], out[150])
@@ -199,7 +199,7 @@ def test_stream_rebase_keeps_results(synthetic):
     plain, often = F.FeatureStream(select=sel), Often(select=sel)
     n_checked = 0
     for frame in synthetic:
-        a, b = plain.process(frame), often.process(frame)
+        a, b = plain.push(frame), often.push(frame)
         if a is not None and a[0] > 120 and a[0] % 10 == 0:
             ok = ~np.isnan(a[1])
             np.testing.assert_array_equal(ok, ~np.isnan(b[1]))
@@ -212,10 +212,10 @@ def test_stream_rebase_keeps_results(synthetic):
 def test_stream_pickles_mid_stream(synthetic):
     fs = F.FeatureStream(select=np.arange(0, F.N_FEATURES, 3))
     for frame in synthetic[:150]:
-        fs.process(frame)
+        fs.push(frame)
     copy = pickle.loads(pickle.dumps(fs))
     for frame in synthetic[150:200]:
-        a, b = fs.process(frame), copy.process(frame)
+        a, b = fs.push(frame), copy.push(frame)
         assert a[0] == b[0]
         np.testing.assert_array_equal(a[1], b[1])
 
@@ -242,7 +242,7 @@ def test_bad_input(synthetic):
     with pytest.raises(BadFrame):
         F.batch_features(synthetic[:, :4], np.array([10]), np.array([20]))
     with pytest.raises(BadFrame):
-        F.FeatureStream(select=None).process(np.zeros((3, 3), np.float32))
+        F.FeatureStream(select=None).push(np.zeros((3, 3), np.float32))
 
 
 @pytest.mark.parametrize(

@@ -21,7 +21,7 @@ def _stream(points):
     k = kin.Kinematics()
     out = {}
     for p in points:
-        r = k.process(p)
+        r = k.push(p)
         if r is not None:
             out[r[0]] = r[1]
     return k, out
@@ -141,7 +141,7 @@ def test_stream_equals_offline_bitwise_synthetic():
     np.testing.assert_array_equal(np.array([out[t] for t in sorted(out)]), off[: 300 - 6])
     # reset, then the same frames again: the same rows
     k.reset()
-    again = [k.process(p) for p in pts[:50]]
+    again = [k.push(p) for p in pts[:50]]
     assert again[5] is None and again[49][0] == 43
     np.testing.assert_array_equal(again[49][1], out[43])
 
@@ -156,9 +156,9 @@ def test_stream_equals_offline_on_cmu(cmu_points):
 def test_bad_input():
     k = kin.Kinematics()
     with pytest.raises(BadFrame, match=r"\[5, 3\]"):
-        k.process(np.zeros((4, 3), np.float32))
+        k.push(np.zeros((4, 3), np.float32))
     with pytest.raises(BadFrame, match="infinite"):
-        k.process(np.full((5, 3), np.inf, np.float32))
+        k.push(np.full((5, 3), np.inf, np.float32))
     with pytest.raises(BadFrame):
         kin.series(np.zeros((10, 4, 3)))
     with pytest.raises(LivelabanError, match="fps"):

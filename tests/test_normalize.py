@@ -26,7 +26,7 @@ def mapped(rel: str, **kw) -> tuple[np.ndarray, str]:
 
 
 def stream(norm: Normalizer, pts: np.ndarray) -> np.ndarray:
-    return np.stack([norm.process(p) for p in pts])
+    return np.stack([norm.apply(p) for p in pts])
 
 
 def yaw_shift_scale(pts: np.ndarray, up: str, seed: int) -> np.ndarray:
@@ -141,7 +141,7 @@ def test_parameters_are_checked():
     with pytest.raises(ConfigError, match="scale_frames must be an int >= 1, got 0"):
         Normalizer(scale_frames=0)
     with pytest.raises(BadFrame, match=r"points must be \[5, 3\]"):
-        Normalizer().process(np.zeros((4, 3), np.float32))
+        Normalizer().apply(np.zeros((4, 3), np.float32))
     assert np.isnan(Normalizer().scale_m)
 
 

@@ -36,7 +36,7 @@ def _run(setup, url=None, sinks=(), driver=None, **kw):
     driver = driver or open_driver(url or f"replay:{DEMO}?speed=0&end_s={END_S}")
     with driver:
         pipe = Pipeline(driver, chain_factory(cfg, setup["model"], keep_trace=True), list(sinks), **kw)
-        events = pipe.run()
+        events = list(pipe.run())
     return pipe, events
 
 

@@ -26,7 +26,7 @@ def stream(r: Resampler, times, points):
     """Feed frame by frame; returns the stacked output and, per model frame, the source time it came out."""
     out, when = [], []
     for t, p in zip(times, points):
-        got = r.process(t, p)
+        got = r.process((t, p))
         out += got
         when += [t] * len(got)
     tail = r.flush()
@@ -163,13 +163,13 @@ def test_bad_times_raise_and_leave_the_state_alone():
     ref, _ = stream(Resampler(source_rate_hz=30.0), t, pts)
     out = []
     for i in range(90):
-        out += r.process(t[i], pts[i])
+        out += r.process((t[i], pts[i]))
         if i == 40:
             for bad in (t[i], t[i] - 0.5, math.nan, math.inf, t[i] + 1e5):
                 with pytest.raises(BadFrame, match="source time"):
-                    r.process(bad, pts[i])
+                    r.process((bad, pts[i]))
             with pytest.raises(BadFrame, match=r"points must be \[5, 3\]"):
-                r.process(t[i] + 0.001, pts[i, :4])
+                r.process((t[i] + 0.001, pts[i, :4]))
     out += r.flush()
     np.testing.assert_array_equal(np.stack([v for _, v in out]), ref)
 
@@ -194,11 +194,11 @@ def test_pickled_midstream_state_continues_identically():
 
     times, pts, rate = load_points("c3d/ktk_kinematics_racing_full.c3d")  # sternum mostly NaN: frames wait
     r = Resampler(source_rate_hz=rate)
-    head = [item for t, p in zip(times[:350], pts[:350]) for item in r.process(t, p)]
+    head = [item for t, p in zip(times[:350], pts[:350]) for item in r.process((t, p))]
     clone = pickle.loads(pickle.dumps(r))
     tails = []
     for stage in (r, clone):
-        tail = [item for t, p in zip(times[350:], pts[350:]) for item in stage.process(t, p)] + stage.flush()
+        tail = [item for t, p in zip(times[350:], pts[350:]) for item in stage.process((t, p))] + stage.flush()
         tails.append(np.stack([v for _, v in tail]))
     np.testing.assert_array_equal(tails[0], tails[1])
     assert [k for k, _ in head] == list(range(len(head)))

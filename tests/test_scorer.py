@@ -4,6 +4,7 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
+from livelaban.errors import InvariantError
 from livelaban.segment.scorer import IncrementalScorer, classify, score_offline
 from livelaban.train.export import build_ensemble, shift_grid, tiny_factors
 
@@ -65,7 +66,7 @@ def _stream(n_ends: int, scorer, n_features: int, *, seed: int, nan_ends=()) -> 
 def _run_online(scorer, rows):
     out = []
     for e in range(len(rows)):
-        out.append(scorer.process(e, rows[e]))
+        out.append(scorer.score(e, rows[e]))
     return out
 
 
@@ -136,8 +137,8 @@ def test_rejects_bad_parameters_and_gaps_in_ends():
         IncrementalScorer(model=model, min_len=2, max_len=10)
     sc = IncrementalScorer(model=model, min_len=20, max_len=30)
     rows = np.zeros((sc.n_lengths, 3), np.float32)
-    sc.process(0, rows)
-    with pytest.raises(ValueError, match="consecutive: expected 1, got 2"):
-        sc.process(2, rows)
-    with pytest.raises(ValueError, match=r"rows must be \[15, F\]"):
-        sc.process(1, rows[:-1])
+    sc.score(0, rows)
+    with pytest.raises(InvariantError, match="consecutive: expected 1, got 2"):
+        sc.score(2, rows)
+    with pytest.raises(InvariantError, match=r"rows must be \[15, F\]"):
+        sc.score(1, rows[:-1])

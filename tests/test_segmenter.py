@@ -7,6 +7,7 @@ from tinymodel import feature_rows, fitted_tiny_ensemble
 
 from livelaban.effort.features import FeatureStream
 from livelaban.effort.model import EffortModel
+from livelaban.errors import InvariantError
 from livelaban.output.events import Boundary, Segment
 from livelaban.segment.histogram import histogram_offline
 from livelaban.segment.peaks import (
@@ -56,7 +57,7 @@ def _offline_rows(points, scorer, select):
 def _feed(seg, points):
     events = []
     for k, p in enumerate(points):
-        events += seg.process(k, p)
+        events += seg.process((k, p))
     return events + seg.flush()
 
 
@@ -127,8 +128,8 @@ def test_nan_burst_is_skipped_not_fatal(model):
     seg = _segmenter(model, ThresholdPicker(window=100, min_peak=30.0))
     _feed(seg, points)
     assert seg.scorer.n_skipped > 0 and seg.scorer.n_rated > 0
-    with pytest.raises(ValueError, match="consecutive"):
-        seg.process(700, points[0])
+    with pytest.raises(InvariantError, match="consecutive"):
+        seg.process((700, points[0]))
 
 
 @pytest.mark.parametrize("method", ["threshold", "extrema"])

@@ -298,6 +298,19 @@ class MarkerMap:
         sources = {p: tuple(names[i] for i in indices[p]) for p in MAPPED_POINTS}
         return cls(preset=preset, side=side, n_markers=len(names), sources=sources, indices=indices)
 
+    lag = 0  # a map of names: no history
+
+    def process(self, positions: np.ndarray, /) -> list[np.ndarray]:
+        """The stage: `[self.apply(positions)]`."""
+        return [self.apply(positions)]
+
+    def flush(self) -> list[np.ndarray]:
+        """Nothing is held."""
+        return []
+
+    def reset(self) -> None:
+        """Nothing to forget: the map is fixed when it is built."""
+
     def apply(self, positions: np.ndarray) -> np.ndarray:
         """`[n_markers, 3]` float32 marker positions → `[5, 3]` float32 model points (MODEL_POINTS order)."""
         if getattr(positions, "shape", None) != (self.n_markers, 3):

@@ -76,7 +76,7 @@ class Normalizer:
     Examples:
         >>> pts = np.array([[0.3, 0.0, 1.0], [0.3, 0.0, 1.3], [0.3, 0.0, 1.6], [0.0, 0.0, 1.5],
         ...                 [0.3, 0.0, 1.3]], dtype=np.float32)  # arm hanging, Z-up, facing +y
-        >>> [round(float(v), 3) for v in Normalizer(up_axis="z").process(pts)[0]]  # wrist: right, below
+        >>> [round(float(v), 3) for v in Normalizer(up_axis="z").apply(pts)[0]]  # wrist: right, below
         [0.5, -0.833, 0.0]
     """
 
@@ -99,7 +99,17 @@ class Normalizer:
         """The current unit in source metres (the mean arm length), NaN before the first valid frame."""
         return self._sum[3] / self._n if self._n else math.nan
 
-    def process(self, points: np.ndarray) -> np.ndarray:
+    lag = 0  # causal: a frame is normalised with the estimates up to and including it
+
+    def process(self, points: np.ndarray, /) -> list[np.ndarray]:
+        """The stage: `[self.apply(points)]`."""
+        return [self.apply(points)]
+
+    def flush(self) -> list[np.ndarray]:
+        """Nothing is held: every frame comes out as it goes in."""
+        return []
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
         """Normalise one frame of `[5, 3]` model points (MODEL_POINTS order) with the estimates so far."""
         if getattr(points, "shape", None) != (5, 3):
             raise BadFrame(f"normalizer: points must be [5, 3], got {getattr(points, 'shape', type(points))}")

@@ -57,13 +57,13 @@ class Resampler:
         rate_hz: the model rate.
         max_gap_s: longest run of missing samples of a point that is bridged.
 
-    `process(t_s, points)` returns ``[(k, points[5, 3] float32), ...]``, usually zero or one item (several
+    `process((t_s, points))` returns ``[(k, points[5, 3] float32), ...]``, usually zero or one item (several
     when the source is slower than the model or a gap ends). `flush()` ends the stream. `lag` is public.
 
     Examples:
         >>> r = Resampler(source_rate_hz=60.0)
         >>> p = np.zeros((5, 3), dtype=np.float32)
-        >>> [k for i in range(5) for k, _ in r.process(i / 60.0, p + i)]
+        >>> [k for i in range(5) for k, _ in r.process((i / 60.0, p + i))]
         [0, 1, 2]
         >>> r.lag
         7
@@ -91,8 +91,9 @@ class Resampler:
         """Source time of model frame k (NaN before the first frame)."""
         return math.nan if self._t0 is None else self._t0 + k / self.rate_hz
 
-    def process(self, t_s: float, points: np.ndarray) -> list[tuple[int, np.ndarray]]:
-        """Take one source frame (time in seconds, `[5, 3]` points) and return the model frames now complete."""
+    def process(self, item: tuple[float, np.ndarray], /) -> list[tuple[int, np.ndarray]]:
+        """Take one source frame ``(t_s, points[5, 3])`` and return the model frames now complete."""
+        t_s, points = item
         t = float(t_s)
         if not math.isfinite(t) or (self._t0 is not None and not self._t_prev < t <= self._t_prev + _MAX_JUMP_S):
             raise BadFrame(

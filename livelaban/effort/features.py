@@ -352,7 +352,7 @@ class FeatureStream:
     Examples:
         >>> import numpy as np
         >>> fs = FeatureStream(select=np.array([0, 1]), min_len=10, max_len=20)
-        >>> out = [fs.process(np.ones((5, 3), np.float32)) for _ in range(30)]
+        >>> out = [fs.push(np.ones((5, 3), np.float32)) for _ in range(30)]
         >>> out[5] is None, out[6][0], out[29][0], out[29][1].shape, int(np.isnan(out[29][1][:, 0]).sum())
         (True, 0, 23, (11, 2), 4)
     """
@@ -576,14 +576,23 @@ class FeatureStream:
         }  # fmt: skip
         self._buf = {k: np.zeros(v) for k, v in shapes.items()}
 
-    def process(self, points: np.ndarray) -> tuple[int, np.ndarray] | None:
+    def process(self, points: np.ndarray, /) -> list[tuple[int, np.ndarray]]:
+        """The stage: `[self.push(points)]`, or `[]` while the kinematics window fills."""
+        r = self.push(points)
+        return [] if r is None else [r]
+
+    def flush(self) -> list[tuple[int, np.ndarray]]:
+        """The kinematics' last `lag` frames never come out (they need frames after them)."""
+        return []
+
+    def push(self, points: np.ndarray) -> tuple[int, np.ndarray] | None:
         """Push one frame [5, 3]; return (e, features [n_lengths, n_sel] float32) or None while filling."""
-        r = self.kinematics.process(points)
+        r = self.kinematics.push(points)
         if r is None:
             return None
         return r[0], self._push(*r)
 
-    __call__ = process
+    __call__ = push
 
     def _push(self, e: int, row: np.ndarray) -> np.ndarray:
         n_win = self.max_len + 1

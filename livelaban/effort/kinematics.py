@@ -190,8 +190,8 @@ class Kinematics:
         >>> import numpy as np
         >>> k = Kinematics()
         >>> out = [k.process(np.zeros((5, 3), np.float32)) for _ in range(8)]
-        >>> out[5] is None, out[6][0], out[7][0], bool(np.isnan(out[7][1]).all())
-        (True, 0, 1, True)
+        >>> out[5], out[6][0][0], out[7][0][0], bool(np.isnan(out[7][0][1]).all())
+        ([], 0, 1, True)
     """
 
     def __init__(self, *, fps: float = 30.0) -> None:
@@ -206,7 +206,16 @@ class Kinematics:
         self._last_bad = -1  # the newest input frame holding a NaN (those before the first count as NaN)
         self._nan_row = np.full(N_COLS, np.nan)
 
-    def process(self, points: np.ndarray) -> tuple[int, np.ndarray] | None:
+    def process(self, points: np.ndarray, /) -> list[tuple[int, np.ndarray]]:
+        """The stage: `[self.push(points)]`, or `[]` while the first `lag` frames fill the window."""
+        r = self.push(points)
+        return [] if r is None else [r]
+
+    def flush(self) -> list[tuple[int, np.ndarray]]:
+        """The last `lag` frames need frames after them (central differences): they never come out."""
+        return []
+
+    def push(self, points: np.ndarray) -> tuple[int, np.ndarray] | None:
         """Push one frame [5, 3]; return (frame index, row [N_COLS]) of frame n_in - 1 - lag, or None."""
         if not isinstance(points, np.ndarray) or points.shape != (N_POINTS, 3):
             shape = getattr(points, "shape", None)
@@ -225,4 +234,4 @@ class Kinematics:
             return t, self._nan_row.copy()
         return t, _rows(self._win, self._coeffs)[0]
 
-    __call__ = process
+    __call__ = push

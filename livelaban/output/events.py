@@ -64,3 +64,7 @@ class Status:
     skipped: int
     latency_ms: float
     performers: int
+
+
+Event = Boundary | Segment | Status
+"""Everything a segmenter or the loop sends to the sinks."""

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from livelaban.errors import ConfigError, InvariantError
+
 VOTES = ("hard", "soft")
 
 
@@ -77,7 +79,7 @@ class IncrementalScorer:
         ...         out = np.zeros((len(X), 4, 3), np.float32); out[:, :, 1] = len(self.shifts); return out
         >>> sc = IncrementalScorer(model=Mean(), min_len=3, max_len=4)
         >>> rows = np.zeros((sc.n_lengths, 1), np.float32)
-        >>> [len(sc.process(t, rows).votes) for t in range(8)]
+        >>> [len(sc.score(t, rows).votes) for t in range(8)]
         [0, 0, 0, 0, 0, 2, 4, 4]
     """
 
@@ -85,16 +87,16 @@ class IncrementalScorer:
                  confidence: float = 0.5) -> None:
         shifts = np.asarray(model.shifts, dtype=np.int64)
         if shifts.ndim != 2 or shifts.shape[1] != 2 or len(shifts) == 0:
-            raise ValueError(f"model.shifts must be [N, 2], got shape {shifts.shape}")
+            raise ConfigError(f"model.shifts must be [N, 2], got shape {shifts.shape}")
         m = int(np.abs(shifts).max())
         if not 1 <= min_len <= max_len:
-            raise ValueError(f"need 1 <= min_len <= max_len, got {min_len!r}, {max_len!r}")
+            raise ConfigError(f"need 1 <= min_len <= max_len, got {min_len!r}, {max_len!r}")
         if min_len - 2 * m < 1:
-            raise ValueError(f"min_len {min_len} too short for boundary shifts of ±{m} frames")
+            raise ConfigError(f"min_len {min_len} too short for boundary shifts of ±{m} frames")
         if vote not in VOTES:
-            raise ValueError(f"vote must be one of {VOTES}, got {vote!r}")
+            raise ConfigError(f"vote must be one of {VOTES}, got {vote!r}")
         if not 0.0 <= confidence <= 1.0:
-            raise ValueError(f"confidence must be in [0, 1], got {confidence!r}")
+            raise ConfigError(f"confidence must be in [0, 1], got {confidence!r}")
         self.model, self.shifts, self.max_shift = model, shifts, m
         self.prepares = _prepares(model)
         self.per_variant = self.prepares and bool(getattr(model, "per_variant", False))
@@ -128,12 +130,20 @@ class IncrementalScorer:
         self.n_rated = 0
         self.n_skipped = 0
 
-    def process(self, end: int, rows: np.ndarray) -> ScoredFrame:
+    def process(self, item: tuple[int, np.ndarray], /) -> list[ScoredFrame]:
+        """The stage: `[self.score(end, rows)]` for the feature stream's ``(end, rows)``."""
+        return [self.score(*item)]
+
+    def flush(self) -> list[ScoredFrame]:
+        """The last `lag` ends need the feature rows of ends after them (the boundary shifts): never rated."""
+        return []
+
+    def score(self, end: int, rows: np.ndarray) -> ScoredFrame:
         """Store the features of the segments ending at `end`; rate the segments ending at `end - lag`."""
         if rows.ndim != 2 or rows.shape[0] != self.n_lengths:
-            raise ValueError(f"rows must be [{self.n_lengths}, F], got shape {rows.shape}")
+            raise InvariantError(f"rows must be [{self.n_lengths}, F], got shape {rows.shape}")
         if self._next_end is not None and end != self._next_end:
-            raise ValueError(f"feature ends must be consecutive: expected {self._next_end}, got {end}")
+            raise InvariantError(f"feature ends must be consecutive: expected {self._next_end}, got {end}")
         rows = np.asarray(rows, dtype=np.float32)
         slot = end % self.n_ends
         if self._cache is None:  # [n_ends, n_lengths (, N), K]: one slot of prepared rows per end

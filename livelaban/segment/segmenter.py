@@ -23,21 +23,22 @@ from collections import deque
 
 import numpy as np
 
-from livelaban.errors import ConfigError
-from livelaban.output.events import Boundary, Segment
+from livelaban.errors import ConfigError, InvariantError
+from livelaban.output.events import Boundary, Event, Segment
 from livelaban.segment.histogram import BoundaryHistogram
 from livelaban.segment.scorer import IncrementalScorer
+from livelaban.stage import Picker, Stage
 
 
 class Segmenter:
     """Bouchard & Badler's segmentation, one frame at a time.
 
     Args:
-        features: a feature stream stage (`process(points) -> (end, rows) | None`, `lag`), configured for
+        features: a feature stream stage (`Stage[points, (end, rows)]`), configured for
             the scorer's feature lengths (`scorer.feature_min_len .. scorer.feature_max_len`).
         scorer: the `IncrementalScorer`.
-        picker, provisional_picker: peak pickers (`process(frame, value) -> [(frame, height)]`, `flush()`,
-            `reset()`, `lag`); the second runs on the end-vote histogram and may be None.
+        picker, provisional_picker: peak pickers (`livelaban.stage.Picker`); the second runs on the
+            end-vote histogram and may be None.
         rate_hz: the model rate, to give events their time; `time_origin_s` is the time of model frame 0.
         match_tol: frames between a provisional and the final boundary that confirms it.
         performer: carried by every event.
@@ -48,17 +49,18 @@ class Segmenter:
             with the session, so live runs leave it off).
     """
 
-    def __init__(self, *, features, scorer: IncrementalScorer, picker, provisional_picker=None,
+    def __init__(self, *, features: Stage[np.ndarray, tuple[int, np.ndarray]], scorer: IncrementalScorer,
+                 picker: Picker, provisional_picker: Picker | None = None,
                  rate_hz: float = 30.0, time_origin_s: float = 0.0, match_tol: int = 10,
                  performer: str = "0", effort_horizon: int = 2048, keep_trace: bool = False,
                  start_weight: float = 1.0) -> None:
         if rate_hz <= 0:
-            raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+            raise ConfigError(f"rate_hz must be > 0, got {rate_hz!r}")
         if not (isinstance(start_weight, (int, float)) and math.isfinite(start_weight) and start_weight >= 0):
             raise ConfigError(f"start_weight must be a finite number >= 0, got {start_weight!r}")
         self.start_weight = float(start_weight)
         if match_tol < 0:
-            raise ValueError(f"match_tol must be >= 0 frames, got {match_tol!r}")
+            raise ConfigError(f"match_tol must be >= 0 frames, got {match_tol!r}")
         self.features, self.scorer = features, scorer
         self.picker, self.provisional_picker = picker, provisional_picker
         self.rate_hz, self.time_origin_s = float(rate_hz), float(time_origin_s)
@@ -92,18 +94,26 @@ class Segmenter:
     def _time(self, frame: int) -> float:
         return self.time_origin_s + frame / self.rate_hz
 
-    def process(self, frame: int, points: np.ndarray) -> list:
-        """Take normalised model frame `frame` (`[5, 3]`, NaN if invalid); return the events it decided."""
+    @property
+    def lag(self) -> int:
+        """Model frames between a boundary and its final decision at the earliest (`final_lag`)."""
+        return self.final_lag
+
+    def process(self, item: tuple[int, np.ndarray], /) -> list[Event]:
+        """Take normalised model frame ``(k, points[5, 3])`` (NaN if invalid); return the events it decided."""
+        frame, points = item
         if frame != self._frame + 1:
-            raise ValueError(f"model frames must be consecutive: expected {self._frame + 1}, got {frame}")
+            raise InvariantError(f"model frames must be consecutive: expected {self._frame + 1}, got {frame}")
         self._frame = frame
-        out = self.features.process(points)
-        if out is None:
-            return []
-        end, rows = out
+        events: list[Event] = []
+        for end, rows in self.features.process(points):
+            events += self._rated(frame, end, rows)
+        return events
+
+    def _rated(self, frame: int, end: int, rows: np.ndarray) -> list[Event]:
         self._last_end = end
-        scored = self.scorer.process(end, rows)
-        events: list = []
+        scored = self.scorer.score(end, rows)
+        events: list[Event] = []
         if scored.votes:
             frames = np.fromiter((v[0] for v in scored.votes), np.int64, len(scored.votes))
             weights = np.fromiter((v[1] for v in scored.votes), np.float64, len(scored.votes))
