@@ -10,8 +10,11 @@ A frame travels driver → `Chain` (one per performer) → sinks. Inside a chain
 - ``flush()`` is the end of the stream: it returns what the stage still buffers and leaves its state as it is
   (a second `flush` returns nothing new; `reset` is what starts over);
 - ``reset()`` puts the stage back as it was built: reset, then replay the same inputs, gives the same outputs;
-- ``lag`` is the number of input frames between an input and the earliest output that it can make (a
-  stage with no look-ahead has lag 0). Every output that describes a frame says which one.
+- ``lag`` is the look-ahead, in frames, that the stage holds an output for: the output describing frame f
+  needs the input of frame f + lag. Fixed-lag stages (kinematics, features, scorer) hold every output
+  exactly `lag`; the resampler at most `lag` (only across a gap; clean frames pass at once); pickers and the
+  segmenter at least `lag` (a boundary also waits for its histogram to fall). A stage with no look-ahead has
+  lag 0. Every output that describes a frame says which one, so the actual delay is always stated.
 
 `Picker` takes the histogram bin by bin (``process(frame, value)``) and returns boundaries as
 ``(frame, height)``; ``settled`` is the first bin at which a boundary can still appear. `Sink` takes

@@ -84,6 +84,7 @@ class EffortModel:
             raise ModelError(f"threads must be an int >= 1, got {threads!r}")
         self.threads = threads
         self.source = source
+        self._data = data  # kept for pickling: a session cannot be pickled, its bytes can
         try:
             self._sess = _session(data, threads)
         except Exception as exc:  # onnxruntime raises its own types for a corrupt file
@@ -94,6 +95,10 @@ class EffortModel:
             raise ModelError(f"{self.source}: format {self.format!r} is not one of {list(FORMATS)} (retrain: livelaban train)")
         self._check_io()
         self._check_features()
+
+    def __reduce__(self):
+        """Pickled as its ONNX bytes (process pools, Ray's object store, stage snapshots); a new session on load."""
+        return (_from_pickle, (self._data, self.threads, self.source))
 
     @classmethod
     def load(cls, path: str | Path | None = None, *, threads: int = 1) -> EffortModel:
@@ -271,3 +276,7 @@ class EffortModel:
             f"EffortModel({self.source}, {len(self.feature_names)} features, {self.n_variants} variants, "
             f"{self.meta.get('layout', 'format 1')} layout, {self.rate_hz:g} Hz, seed {self.meta.get('seed')!r})"
         )
+
+
+def _from_pickle(data: bytes, threads: int, source: str) -> EffortModel:
+    return EffortModel(data, threads=threads, source=source)

@@ -130,6 +130,16 @@ class IncrementalScorer:
         self.n_rated = 0
         self.n_skipped = 0
 
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_flat"] = None  # a view of _cache: pickled, it would come back as a stale copy
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self._cache is not None:
+            self._flat = self._cache.reshape(-1, self._cache.shape[-1])
+
     def process(self, item: tuple[int, np.ndarray], /) -> list[ScoredFrame]:
         """The stage: `[self.score(end, rows)]` for the feature stream's ``(end, rows)``."""
         return [self.score(*item)]

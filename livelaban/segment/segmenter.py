@@ -85,6 +85,7 @@ class Segmenter:
         self.histogram = BoundaryHistogram(capacity=self._hist_capacity, final_lag=self.final_bin_lag)
         self.end_histogram = BoundaryHistogram(capacity=self._hist_capacity, final_lag=self.end_bin_lag)
         self._frame = -1
+        self._flushed = False  # flush() ends the stream: every bin is final after it
         self._last_end: int | None = None  # newest feature end frame seen
         self._pending: dict[int, Boundary] = {}  # provisional boundaries awaiting a final decision
         self._last_final: int | None = None
@@ -102,6 +103,8 @@ class Segmenter:
     def process(self, item: tuple[int, np.ndarray], /) -> list[Event]:
         """Take normalised model frame ``(k, points[5, 3])`` (NaN if invalid); return the events it decided."""
         frame, points = item
+        if self._flushed:
+            raise InvariantError(f"model frame {frame} after flush(): the stream has ended (reset() starts anew)")
         if frame != self._frame + 1:
             raise InvariantError(f"model frames must be consecutive: expected {self._frame + 1}, got {frame}")
         self._frame = frame
@@ -135,6 +138,9 @@ class Segmenter:
         """End of stream: every bin held is final now; what the pickers still hold comes out, and the
         provisional boundaries nothing confirmed are retracted."""
         events: list = []
+        if self._flushed:
+            return events  # drained already
+        self._flushed = True
         if self._last_end is not None:  # no segment will be rated any more
             if self.provisional_picker is not None:
                 events += self._provisional(*self.end_histogram.flush(), self._frame)
