@@ -128,7 +128,11 @@ def test_nan_burst_is_skipped_not_fatal(model):
     seg = _segmenter(model, ThresholdPicker(window=100, min_peak=30.0))
     _feed(seg, points)
     assert seg.scorer.n_skipped > 0 and seg.scorer.n_rated > 0
-    with pytest.raises(InvariantError, match="consecutive"):
+    with pytest.raises(InvariantError, match="after flush"):  # _feed flushed: the stream has ended
+        seg.process((600, points[0]))
+    seg.reset()
+    seg.process((0, points[0]))
+    with pytest.raises(InvariantError, match="consecutive: expected 1, got 700"):
         seg.process((700, points[0]))
 
 
