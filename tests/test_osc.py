@@ -155,7 +155,7 @@ def test_target_parsing_and_sink_arguments():
         OscSink(["udp://127.0.0.1:9000", "udp://127.0.0.1:9000"])
     with pytest.raises(ConfigError, match="got the string"):
         OscSink("udp://127.0.0.1:9000")
-    with pytest.raises(ConfigError, match="queue_size: expected an int >= 1, got 0"):
+    with pytest.raises(ConfigError, match="queue_size must be an int >= 1, got 0"):
         OscSink(["tcp://127.0.0.1:9000"], queue_size=0)
     with pytest.raises(ConfigError, match="cannot resolve host"):
         OscSink(["udp://no-such-host.invalid:9000"])

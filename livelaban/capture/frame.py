@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from livelaban.errors import BadFrame
+from livelaban.params import check_choice, check_number
 
 UP_AXES = ("x", "y", "z")
 
@@ -30,10 +31,8 @@ class StreamInfo:
     source: str = ""
 
     def __post_init__(self) -> None:
-        if self.up_axis not in UP_AXES:
-            raise ValueError(f"up_axis must be one of {UP_AXES}, got {self.up_axis!r}")
-        if self.rate_hz < 0 or not np.isfinite(self.rate_hz):
-            raise ValueError(f"rate_hz must be finite and >= 0, got {self.rate_hz!r}")
+        check_choice("up_axis", self.up_axis, UP_AXES)
+        check_number("rate_hz", self.rate_hz, low=0.0)
         if len(set(self.marker_names)) != len(self.marker_names):
             dup = sorted({n for n in self.marker_names if self.marker_names.count(n) > 1})
             raise ValueError(f"duplicate marker names in {self.source or self.performer!r}: {dup}")
@@ -99,8 +98,7 @@ class Recording:
             raise ValueError(
                 f"positions must be [n_frames, {len(self.marker_names)}, 3], got {self.positions.shape}"
             )
-        if not self.rate_hz > 0:
-            raise ValueError(f"rate_hz must be > 0, got {self.rate_hz!r}")
+        check_number("rate_hz", self.rate_hz, low=0.0, strict_low=True)
 
     @property
     def n_frames(self) -> int:

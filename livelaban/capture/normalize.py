@@ -28,16 +28,15 @@ import math
 import numpy as np
 
 from livelaban.capture.frame import UP_AXES
-from livelaban.errors import BadFrame, ConfigError
+from livelaban.errors import BadFrame
+from livelaban.params import check_choice, check_int
 
 _MIN_LATERAL_M = 1e-6  # a shoulder closer to the vertical through the sternum gives no heading
 
 
 def _check(up_axis: str, scale_frames: int) -> int:
-    if up_axis not in UP_AXES:
-        raise ConfigError(f"up_axis must be one of {UP_AXES} (resolve 'auto' from the stream), got {up_axis!r}")
-    if isinstance(scale_frames, bool) or not isinstance(scale_frames, int) or scale_frames < 1:
-        raise ConfigError(f"scale_frames must be an int >= 1, got {scale_frames!r}")
+    check_choice("up_axis", up_axis, UP_AXES)  # 'auto' is resolved from the stream before
+    check_int("scale_frames", scale_frames, low=1)
     return UP_AXES.index(up_axis)
 
 

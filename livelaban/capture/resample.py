@@ -30,7 +30,8 @@ from collections import deque
 
 import numpy as np
 
-from livelaban.errors import BadFrame, ConfigError
+from livelaban.errors import BadFrame
+from livelaban.params import check_number
 
 _JITTER_PERIODS = 1.25  # bridge span = max_gap_s + this many source periods
 _MAX_JUMP_S = 3600.0  # a larger forward jump in source time is refused (a clock reset, not a gap)
@@ -42,11 +43,9 @@ def bridge_span_s(max_gap_s: float, source_rate_hz: float) -> float:
 
 
 def _check_rates(source_rate_hz: float, rate_hz: float, max_gap_s: float) -> None:
-    for name, value in (("source_rate_hz", source_rate_hz), ("rate_hz", rate_hz)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 < value < math.inf):
-            raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
-    if isinstance(max_gap_s, bool) or not isinstance(max_gap_s, (int, float)) or not (0 <= max_gap_s < math.inf):
-        raise ConfigError(f"max_gap_s must be a finite number >= 0, got {max_gap_s!r}")
+    check_number("source_rate_hz", source_rate_hz, low=0.0, strict_low=True)
+    check_number("rate_hz", rate_hz, low=0.0, strict_low=True)
+    check_number("max_gap_s", max_gap_s, low=0.0)
 
 
 class Resampler:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from livelaban.errors import BadFrame, ConfigError
+from livelaban.params import check_int
 
 
 class RingBuffer:
@@ -46,8 +47,7 @@ class RingBuffer:
         dtype: type = np.float32,
         fill: float | None = None,
     ) -> None:
-        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
-            raise ConfigError(f"capacity must be an int >= 1, got {capacity!r}")
+        check_int("capacity", capacity, low=1)
         self.capacity = capacity
         self.shape = tuple(shape)
         self.dtype = np.dtype(dtype)

@@ -34,6 +34,7 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 
 from livelaban.errors import ConfigError, LivelabanError
 from livelaban.output.events import FACTORS, Boundary, Segment, Status
+from livelaban.params import check_int, check_number
 
 DEFAULT_PREFIX = "/livelaban"
 BOUNDARY_STATUSES = ("provisional", "final", "retracted")
@@ -378,10 +379,8 @@ class OscSink:
         self.prefix = check_prefix(prefix)
         if isinstance(targets, str):
             raise ConfigError(f"osc.targets: expected a list of target URLs, got the string {targets!r}")
-        if isinstance(queue_size, bool) or not isinstance(queue_size, int) or queue_size < 1:
-            raise ConfigError(f"osc queue_size: expected an int >= 1, got {queue_size!r}")
-        if not max_backoff_s >= _MIN_BACKOFF_S:
-            raise ConfigError(f"osc max_backoff_s: expected >= {_MIN_BACKOFF_S}, got {max_backoff_s!r}")
+        check_int("osc queue_size", queue_size, low=1)
+        check_number("osc max_backoff_s", max_backoff_s, low=_MIN_BACKOFF_S)
         parsed = [parse_target(url) for url in targets]
         if len(set(targets)) != len(targets):
             raise ConfigError(f"osc.targets: a target is listed twice in {targets!r}")
