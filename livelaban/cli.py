@@ -95,7 +95,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     osc = OscSink(targets, prefix=cfg.osc.prefix) if targets else None
     if osc is not None:
         sinks.insert(0, osc)
-    print(f"livelaban: {url} -> OSC {', '.join(targets) or '(none)'}; model {model!r}", file=sys.stderr)
+    print(f"livelaban: {url} -> OSC {', '.join(targets) or '(none)'}; model {model.describe()}", file=sys.stderr)
     max_us = cfg.source.cpu_latency_us
     if args.cpu_latency_us is not None:  # the command line decides; a negative bound there means none
         max_us = args.cpu_latency_us if args.cpu_latency_us >= 0 else None
@@ -277,7 +277,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import livelaban
     from livelaban.train.pipeline import train
 
-    out = Path(args.output) if args.output else Path(livelaban.__file__).parent / "models" / "effort.onnx"
+    shipped = (Path(livelaban.__file__).parent / "models" / "effort.onnx").resolve()
+    out = Path(args.output) if args.output else Path("effort-quick.onnx" if args.quick else "effort.onnx")
+    if out.resolve() == shipped and not args.force:
+        print(f"livelaban train: {out} is the model shipped in the package; every `run` would use the new one. "
+              "Add --force to replace it.", file=sys.stderr)
+        return 2
     report = Path(args.report) if args.report else out.with_name(f"{out.stem}-report.json")
     bar = tqdm(total=1, desc="train", unit="step", file=sys.stderr)
 
@@ -351,7 +356,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train the Effort model from the generated corpus and export it (ONNX)")
     p.add_argument("--seed", type=int, default=0, help="corpus and training seed (the shipped model: 0)")
     p.add_argument("--quick", action="store_true", help="a small run (fewer performers and variants, < 1 min)")
-    p.add_argument("-o", "--output", help="the .onnx to write (default: the shipped livelaban/models/effort.onnx)")
+    p.add_argument("-o", "--output", help="the .onnx to write (default: ./effort.onnx, ./effort-quick.onnx with --quick); "
+                   "use it with model.path or --config")
+    p.add_argument("--force", action="store_true", help="allow writing over the model shipped in the package")
     p.add_argument("--report", help="the report JSON (default: <output stem>-report.json beside it)")
     p.set_defaults(func=_cmd_train)
     return parser

@@ -87,6 +87,8 @@ def test_run_sends_to_osc_and_prints_boundaries(tmp_path, config_file):
         assert proc.returncode == 0, proc.stderr
         printed = [line for line in proc.stdout.splitlines() if line.startswith("boundary final")]
         assert printed and "status:" in proc.stderr and "done:" in proc.stderr
+        first = proc.stderr.splitlines()[0]  # the model it loaded, named with its accuracy, comes first
+        assert "model " in first and "tiny.onnx, accuracy unknown" in first  # a test model has no report
         got = dump.messages(len(printed), timeout_s=3.0)
         finals = [m for m in got if m[0] == "/livelaban/boundary" and m[2][-1] == "final"]
         while len(finals) < len(printed):

@@ -111,3 +111,25 @@ def test_training_refuses_an_unknown_mis_cut_factor():
 
     with pytest.raises(ValueError, match=r"miscut_factors must name factors .* got \('spce',\)"):
         train(settings=replace(QUICK, miscut_factors=("spce",)))
+
+
+def test_training_never_replaces_the_shipped_model_without_force(tmp_path, monkeypatch, capsys):
+    import hashlib
+    from importlib import resources
+
+    shipped = resources.files("livelaban") / "models" / "effort.onnx"
+    before = hashlib.sha256(shipped.read_bytes()).hexdigest()
+    assert main(["train", "--quick", "--seed", "0", "-o", str(shipped)]) == 2
+    assert "Add --force" in capsys.readouterr().err
+    assert hashlib.sha256(shipped.read_bytes()).hexdigest() == before
+    monkeypatch.chdir(tmp_path)  # the default output is the working directory
+    assert main(["train", "--quick", "--seed", "0"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["effort-quick-report.json", "effort-quick.onnx"]
+    assert hashlib.sha256(shipped.read_bytes()).hexdigest() == before
+
+
+def test_a_model_says_what_it_is(quick_runs):
+    quick = EffortModel.load(quick_runs / "a.onnx").describe()
+    assert "a.onnx" in quick and "QUICK model" in quick and "held-out accuracy 0." in quick
+    shipped = EffortModel.load().describe()
+    assert shipped.startswith("livelaban/models/effort.onnx (shipped), held-out accuracy 0.90") and "QUICK" not in shipped

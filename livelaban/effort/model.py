@@ -271,6 +271,29 @@ class EffortModel:
             return self._sess.run(["S"], {"X": np.ascontiguousarray(g)})[0]
         return self._sess.run(["S"], {self._second: np.ascontiguousarray(g), "X": self._no_x})[0]
 
+    @property
+    def held_out_accuracy(self) -> float | None:
+        """The balanced accuracy on held-out performers' segments (variant nets) that training recorded."""
+        acc = self.meta.get("accuracy")
+        if isinstance(acc, str):  # written as the repr of a dict
+            import ast
+
+            try:
+                acc = ast.literal_eval(acc)
+            except (ValueError, SyntaxError):
+                return None
+        value = acc.get("variant_test") if isinstance(acc, dict) else None
+        return float(value) if isinstance(value, (int, float)) else None
+
+    def describe(self) -> str:
+        """One line for logs: which file, how good, and whether it is a quick (toy) model."""
+        acc = self.held_out_accuracy
+        line = f"{self.source}, held-out accuracy {acc:.3f}" if acc is not None else f"{self.source}, accuracy unknown"
+        line += f", seed {self.meta.get('seed')!r}"
+        if self.meta.get("quick"):
+            line += " - a QUICK model (livelaban train --quick): for trying training, not for segmenting"
+        return line
+
     def __repr__(self) -> str:
         return (
             f"EffortModel({self.source}, {len(self.feature_names)} features, {self.n_variants} variants, "
