@@ -23,6 +23,8 @@ from livelaban.output.events import Event, Status
 from livelaban.segment.segmenter import Segmenter
 from livelaban.stage import Sink, Stage
 
+LATENCY_WINDOW = 8192  # frames of latency kept for statistics (a minute at 120 Hz)
+
 
 @dataclass
 class Chain:
@@ -98,8 +100,8 @@ class Pipeline:
         self.status_interval_s, self.read_timeout_s, self.clock = status_interval_s, read_timeout_s, clock
         self.chains: dict[str, Chain] = {}
         self.counters = {"frames": 0, "skipped": 0, "events": 0, "sink_errors": 0, "chain_errors": 0}
-        # receive-to-done time of the latest frames (bounded: an hour-long run keeps constant memory)
-        self.latencies_ms: deque[float] = deque(maxlen=200_000)
+        # receive-to-done time of the latest frames, a fixed window (a run of days keeps constant memory)
+        self.latencies_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self.errors: list[str] = []  # first messages of each kind of skip, for the log
         self.stopped = False
 
