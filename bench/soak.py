@@ -104,8 +104,9 @@ def _report(rows, warmup_s: float, pipe, driver, sink: HashSink, offline_hex: st
 
 
 def soak_replay(args) -> int:
-    from livelaban.config import Config
     from livelaban.drivers.base import open_driver
+
+    from livelaban.config import Config
     from livelaban.output.osc import OscSink
     from livelaban.pipeline import Pipeline
     from livelaban.wiring import chain_factory, load_model
@@ -143,10 +144,12 @@ def soak_replay(args) -> int:
 
 
 def soak_natnet(args) -> int:
-    from natnet_soak import NatNetSoakServer  # bench/natnet_soak.py: the loopback server
+    from livelaban.drivers.base import open_driver
+    from natnet_soak import (
+        NatNetSoakServer,  # bench/natnet_soak.py: the loopback server
+    )
 
     from livelaban.config import Config
-    from livelaban.drivers.base import open_driver
     from livelaban.pipeline import Pipeline
     from livelaban.wiring import chain_factory, load_model
 

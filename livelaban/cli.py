@@ -85,13 +85,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from livelaban.output.osc import OscSink
     from livelaban.output.printing import PrintSink, status_line
     from livelaban.pipeline import Pipeline
+    from livelaban.stage import Sink
     from livelaban.wiring import chain_factory, load_model, resolve_url
 
     cfg, base = _settings(args)
     url = resolve_url(args.url or cfg.source.url, base)
     model = load_model(cfg)
     targets = args.osc or cfg.osc.targets
-    sinks = [PrintSink(rate_hz=cfg.resample.rate_hz)]
+    sinks: list[Sink] = [PrintSink(rate_hz=cfg.resample.rate_hz)]
     osc = OscSink(targets, prefix=cfg.osc.prefix) if targets else None
     if osc is not None:
         sinks.insert(0, osc)

@@ -105,7 +105,7 @@ def _convert(value: Any, tp: Any, path: str) -> Any:
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise bad
-        return _build(tp, value, path)
+        return _build(typing.cast(type, tp), value, path)
     if origin is Literal:
         if value not in typing.get_args(tp):
             raise bad

@@ -36,26 +36,20 @@ def _bounds(low: float | None, high: float | None, strict_low: bool) -> str:
 
 def check_int(name: str, value: object, *, low: int | None = None, high: int | None = None) -> int:
     """`value` as an int (not a bool) within [low, high]."""
-    ok = isinstance(value, int) and not isinstance(value, bool)
-    if ok and (low is not None and value < low or high is not None and value > high):  # type: ignore[operator]
-        ok = False
-    if not ok:
-        raise ConfigError(f"{name} must be an int {_bounds(low, high, False)}".rstrip() + f", got {value!r}")
-    return int(value)  # type: ignore[arg-type]
+    if isinstance(value, int) and not isinstance(value, bool):
+        if (low is None or value >= low) and (high is None or value <= high):
+            return int(value)
+    raise ConfigError(f"{name} must be an int {_bounds(low, high, False)}".rstrip() + f", got {value!r}")
 
 
 def check_number(name: str, value: object, *, low: float | None = None, high: float | None = None,
                  strict_low: bool = False) -> float:
     """`value` as a finite float within its bounds (`low` excluded when `strict_low`)."""
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok and low is not None and (value < low or (strict_low and value == low)):  # type: ignore[operator]
-        ok = False
-    if ok and high is not None and value > high:  # type: ignore[operator]
-        ok = False
-    if not ok:
-        raise ConfigError(f"{name} must be a finite number {_bounds(low, high, strict_low)}".rstrip()
-                          + f", got {value!r}")
-    return float(value)  # type: ignore[arg-type]
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+        above = low is None or value > low or (value == low and not strict_low)
+        if above and (high is None or value <= high):
+            return float(value)
+    raise ConfigError(f"{name} must be a finite number {_bounds(low, high, strict_low)}".rstrip() + f", got {value!r}")
 
 
 def check_choice(name: str, value: T, choices: Sequence[T]) -> T:

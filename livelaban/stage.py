@@ -27,8 +27,10 @@ from __future__ import annotations
 
 from typing import Protocol, TypeVar, runtime_checkable
 
+from livelaban.output.events import Event
+
 In = TypeVar("In", contravariant=True)
-Out = TypeVar("Out", covariant=True)
+Out = TypeVar("Out")
 
 Peak = tuple[int, float]
 """A picker's boundary: the bin (model frame) and the histogram height there."""
@@ -69,6 +71,6 @@ class Picker(Protocol):
 class Sink(Protocol):
     """Where events go (OSC targets, stdout, files). `send` never blocks the loop for long."""
 
-    def send(self, event: object, /) -> None: ...
+    def send(self, event: Event, /) -> None: ...
 
     def close(self) -> None: ...

@@ -18,7 +18,7 @@ names (sternum) serve both sides. The normaliser then mirrors the left arm onto 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -205,6 +205,10 @@ class MarkerMap:
     n_markers: int
     sources: dict[str, tuple[str, ...]]
     indices: dict[str, tuple[int, ...]]
+    # derived in __post_init__ (not fields: equality and repr are the five above)
+    _used: np.ndarray = field(init=False, repr=False, compare=False)
+    _members: np.ndarray = field(init=False, repr=False, compare=False)
+    _weights: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # Weights over the used markers: rows wrist, elbow, shoulder, sternum (means of their members) and

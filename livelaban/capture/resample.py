@@ -90,9 +90,9 @@ class Resampler:
         """Source time of model frame k (NaN before the first frame)."""
         return math.nan if self._t0 is None else self._t0 + k / self.rate_hz
 
-    def process(self, item: tuple[float, np.ndarray], /) -> list[tuple[int, np.ndarray]]:
+    def process(self, sample: tuple[float, np.ndarray], /) -> list[tuple[int, np.ndarray]]:
         """Take one source frame ``(t_s, points[5, 3])`` and return the model frames now complete."""
-        t_s, points = item
+        t_s, points = sample
         t = float(t_s)
         if not math.isfinite(t) or (self._t0 is not None and not self._t_prev < t <= self._t_prev + _MAX_JUMP_S):
             raise BadFrame(
@@ -121,7 +121,7 @@ class Resampler:
             self._last_t.fill(t)
             self._last_p = p  # p is this call's own copy
         else:
-            valid = ~np.isnan(p).any(axis=1)
+            valid: np.ndarray = np.asarray(~np.isnan(p).any(axis=1))
             for item in self._pending:  # frames opened earlier, waiting for points inside a gap
                 self._resolve(item, t, p, valid)
             while True:

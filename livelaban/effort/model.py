@@ -188,7 +188,7 @@ class EffortModel:
                 f"{self.source}: inputs {got_in}, outputs {got_out}; expected X [M, {n_feat}] -> {first} {row} and "
                 f"{second} [B, {n_var}, K] -> S [B, {g}, 3] ({self.format})"
             )
-        self.n_prepared = int(k)
+        self.n_prepared = int(k)  # type: ignore[arg-type]  # k is an int >= 1 when ok
         self.n_hidden = self.n_prepared if self.per_variant else None
         self._first, self._second = first, second
         self._no_x = np.zeros((0, n_feat), np.float32)  # the unused input of each half: zero rows, no work

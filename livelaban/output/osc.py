@@ -169,6 +169,7 @@ class _UdpTarget:
     """A connected, non-blocking UDP socket; connecting lets Linux report ICMP port-unreachable."""
 
     def __init__(self, url: str, host: str, port: int) -> None:
+        self._addr: tuple
         try:
             family, _, _, _, self._addr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
         except socket.gaierror as exc:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from livelaban.output.events import Boundary, Segment, Status
+from livelaban.output.events import Boundary, Event, Segment, Status
 
 
 class PrintSink:
@@ -14,7 +14,7 @@ class PrintSink:
         self.stream = stream if stream is not None else sys.stdout
         self.rate_hz = rate_hz
 
-    def send(self, event) -> None:
+    def send(self, event: Event) -> None:
         if isinstance(event, Boundary):
             late = event.lag / self.rate_hz
             line = (

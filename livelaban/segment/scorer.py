@@ -178,6 +178,7 @@ class IncrementalScorer:
         self.n_skipped += n_skip
         if not ok.any():
             return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), [], n_skip)
+        assert self._flat is not None  # allocated with the cache on the first frame
         X = np.take(self._flat, idx[ok], axis=0)  # [B, N, K] prepared rows (or [B, N, F] feature rows)
         rated = self.model.rate_prepared(X) if self.prepares else self.model.rate(X)
         ratings = np.asarray(rated, dtype=np.float32) / np.float32(len(self.shifts))
