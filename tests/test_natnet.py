@@ -5,7 +5,6 @@ from __future__ import annotations
 import re
 import socket
 import struct
-import sys
 import threading
 import time
 from decimal import ROUND_HALF_UP, Decimal
@@ -13,14 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from drivertools import read_frames, wait_until
 from livelaban.drivers import natnet_protocol as nn
 from livelaban.drivers.base import open_driver
 from livelaban.drivers.natnet import NatNetSession
 
 from livelaban.errors import DriverError, EndOfStream
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from drivertools import read_frames, wait_until  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "natnet" / "test_data"
 V3 = nn.Version(3, 0)

@@ -6,12 +6,11 @@ import math
 import shutil
 import socket
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from drivertools import read_frames, wait_until
 from livelaban.drivers.base import open_driver
 from livelaban.drivers.osc_in import MarkerAssembler, OscInDriver
 from livelaban.drivers.vmc import (
@@ -35,9 +34,6 @@ from scipy.spatial.transform import Rotation
 
 from livelaban.capture.markers import MarkerMap
 from livelaban.errors import DriverError, EndOfStream
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from drivertools import read_frames, wait_until  # noqa: E402
 
 S = math.sqrt(0.5)
 IDENTITY = (0.0, 0.0, 0.0, 1.0)

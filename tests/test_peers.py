@@ -2,16 +2,12 @@
 reference, and the peer readers give what they promise on the shared recordings."""
 
 import doctest
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from bench.peers import (  # noqa: E402
+from bench.peers import (
     barbic_pca,
     barbic_ppca,
     bocpd,

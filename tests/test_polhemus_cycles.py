@@ -6,19 +6,15 @@ from __future__ import annotations
 
 import math
 import struct
-import sys
-from pathlib import Path
 
 import pytest
+from emulators import PolhemusCore
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from livelaban.drivers import polhemus_protocol as ph
+from livelaban.drivers.serial_trackers import PolhemusSession
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from emulators import PolhemusCore  # noqa: E402
-from livelaban.drivers import polhemus_protocol as ph  # noqa: E402
-from livelaban.drivers.serial_trackers import PolhemusSession  # noqa: E402
-
-from livelaban.errors import DriverError  # noqa: E402
+from livelaban.errors import DriverError
 
 
 class _Counting:

@@ -5,22 +5,18 @@ from __future__ import annotations
 import asyncio
 import socket
 import struct
-import sys
 import time
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import numpy as np
 import pytest
+import qtm_server as srv  # the test server lives beside the tests
+from drivertools import read_frames, wait_until
 from livelaban.drivers import qtm_protocol as qp
 from livelaban.drivers.base import open_driver
 from livelaban.drivers.qtm import QtmDriver, QtmSession
 
 from livelaban.errors import DriverError, EndOfStream
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import qtm_server as srv  # noqa: E402  (the test server lives beside the tests)
-from drivertools import read_frames, wait_until  # noqa: E402
 
 qtm_rt = pytest.importorskip("qtm_rt")
 from qtm_rt.packet import QRTPacket, RTheader  # noqa: E402

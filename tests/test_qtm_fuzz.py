@@ -3,20 +3,16 @@
 from __future__ import annotations
 
 import struct
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+import qtm_server as srv
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from livelaban.drivers import qtm_protocol as qp
 from livelaban.drivers.qtm import QtmSession
 
 from livelaban.errors import DriverError
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import qtm_server as srv  # noqa: E402
 
 QRTPacket = pytest.importorskip("qtm_rt.packet").QRTPacket
 

@@ -8,15 +8,12 @@ import shutil
 import sys
 import time
 import tty
-from pathlib import Path
 
 import numpy as np
 import pytest
 import serial
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from emulators import PolhemusCore, PtyPair  # noqa: E402
-from livelaban.drivers.serial_trackers import PolhemusSession, SerialLink  # noqa: E402
+from emulators import PolhemusCore, PtyPair
+from livelaban.drivers.serial_trackers import PolhemusSession, SerialLink
 
 needs_socat = pytest.mark.skipif(shutil.which("socat") is None, reason="socat is not installed (apt-get install socat)")
 

@@ -3,22 +3,18 @@
 from __future__ import annotations
 
 import shutil
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from drivertools import wait_until
+from emulators import FlockCore, PolhemusCore, PtyPair, SerialEmulator, sent_samples
+from livelaban.drivers import fob_protocol as fob
+from livelaban.drivers import open_driver
+from livelaban.drivers.serial_trackers import SerialTrackerDriver
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from drivertools import wait_until  # noqa: E402
-from emulators import FlockCore, PolhemusCore, PtyPair, SerialEmulator, sent_samples  # noqa: E402
-from livelaban.drivers import fob_protocol as fob  # noqa: E402
-from livelaban.drivers import open_driver  # noqa: E402
-from livelaban.drivers.serial_trackers import SerialTrackerDriver  # noqa: E402
-
-from livelaban.capture.markers import MarkerMap  # noqa: E402
-from livelaban.errors import DriverError, EndOfStream  # noqa: E402
+from livelaban.capture.markers import MarkerMap
+from livelaban.errors import DriverError, EndOfStream
 
 pytestmark = pytest.mark.skipif(shutil.which("socat") is None, reason="socat is not installed (apt-get install socat)")
 

@@ -2,23 +2,19 @@
 
 from __future__ import annotations
 
-import sys
 import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import usb.core
+from drivertools import wait_until
+from emulators import FlockCore, PolhemusCore, TrackerUsbBackend, sent_samples
+from livelaban.drivers import fob_protocol as fob
+from livelaban.drivers.base import driver_class
+from livelaban.drivers.usb_trackers import UsbTrackerDriver
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from drivertools import wait_until  # noqa: E402
-from emulators import FlockCore, PolhemusCore, TrackerUsbBackend, sent_samples  # noqa: E402
-from livelaban.drivers import fob_protocol as fob  # noqa: E402
-from livelaban.drivers.base import driver_class  # noqa: E402
-from livelaban.drivers.usb_trackers import UsbTrackerDriver  # noqa: E402
-
-from livelaban.errors import DriverError  # noqa: E402
+from livelaban.errors import DriverError
 
 INCH_M = 0.0254
 
