@@ -1,0 +1,128 @@
+"""What the README promises, with the SHIPPED model and the shipped config.yaml on the demo session.
+
+Every other CLI and pipeline test runs a tiny model fitted in the test, so a change that ruins the shipped
+model's segmentation would pass them all: these tests are the guard. The demo is segmented once per run
+(`livelaban segment` and `livelaban eval` as the README runs them, side by side in two processes).
+
+- The byte digest: `livelaban segment replay/demo.c3d` prints exactly what `tests/golden/demo_segment.sha256`
+  holds. The boundaries: exactly `tests/golden/demo_boundaries.csv`. When a change is MEANT to move the
+  output, regenerate both (the commands are in `tests/golden/README.md`) and say why in the commit.
+- Against the truth (`replay/demo.boundaries.csv`, 41 boundaries) the README says F1 0.88 at ±0.5 s and a
+  mean error of matched pairs of 6.1 frames at ±1 s. MARGIN: F1@0.5s >= 0.85 and mean error <= 7.0 frames;
+  a change that moves them beyond that is a change of results and must update the README's numbers.
+- `livelaban eval`'s printed numbers against values worked out by hand for a truth of four boundaries.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from livelaban.evaluate import boundary_scores
+
+ROOT = Path(__file__).resolve().parents[1]
+GOLDEN = Path(__file__).resolve().parent / "golden"
+DEMO = "replay/demo.c3d"
+TRUTH = ROOT / "replay" / "demo.boundaries.csv"
+CLI = [sys.executable, "-c", "import sys; from livelaban.cli import main; sys.exit(main())"]
+
+# The README's figures and the margin this test allows them (see the module docstring).
+README_F1_05 = 0.88
+README_MAE_1 = 6.1
+F1_FLOOR, MAE_CEILING = 0.85, 7.0
+
+# A small truth for `livelaban eval`: four boundaries at known distances from boundaries the shipped model
+# finds (28, 95, 131, 190: the first four rows of the golden file, checked below).
+SMALL_TRUTH = [30, 101, 140, 205]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """stdout of `livelaban segment replay/demo.c3d` (bytes) and of `livelaban eval` with SMALL_TRUTH (text),
+    run from the repository root (so the shipped config.yaml and the shipped model are used)."""
+    truth = tmp_path_factory.mktemp("truth") / "small.csv"
+    truth.write_text("frame\n" + "".join(f"{f}\n" for f in SMALL_TRUTH))
+    seg = subprocess.Popen([*CLI, "segment", DEMO], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    ev = subprocess.Popen([*CLI, "eval", DEMO, "--truth", str(truth)], cwd=ROOT, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE)
+    seg_out, seg_err = seg.communicate(timeout=600)
+    ev_out, ev_err = ev.communicate(timeout=600)
+    assert seg.returncode == 0, seg_err.decode()
+    assert ev.returncode == 0, ev_err.decode()
+    return {"segment": seg_out, "eval": ev_out.decode()}
+
+
+def _final_boundaries(segment_csv: bytes) -> list[dict]:
+    rows = csv.DictReader(io.StringIO(segment_csv.decode()))
+    return [{k: r[k] for k in ("frame", "t_s", "strength", "decided_at")} for r in rows if r["kind"] == "boundary"]
+
+
+def _golden() -> list[dict]:
+    with open(GOLDEN / "demo_boundaries.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_segment_output_digest(runs):
+    want = (GOLDEN / "demo_segment.sha256").read_text().split()[0]
+    assert hashlib.sha256(runs["segment"]).hexdigest() == want
+
+
+def test_final_boundaries_equal_the_golden_file(runs):
+    got, golden = _final_boundaries(runs["segment"]), _golden()
+    assert len(golden) == 39
+    assert got == golden
+
+
+def test_shipped_model_scores_what_the_readme_says(runs):
+    pred = [int(r["frame"]) for r in _final_boundaries(runs["segment"])]
+    with open(TRUTH, newline="") as fh:
+        truth = [int(r["frame"]) for r in csv.DictReader(fh)]
+    assert len(truth) == 41
+    s = boundary_scores(pred, truth, fps=30.0, n_frames=2250)["tolerances"]
+    f1, mae = s[0.5]["f1"], s[1.0]["mae_frames"]
+    assert round(f1, 2) == README_F1_05 and round(mae, 1) == README_MAE_1  # the README is current
+    assert f1 >= F1_FLOOR and mae <= MAE_CEILING
+
+
+def test_readme_quotes_the_figures_this_test_checks():
+    text = (ROOT / "README.md").read_text()
+    assert f"F1 {README_F1_05:.2f} at ±0.5 s" in text
+    assert f"mean error of matched pairs {README_MAE_1:.1f} frames" in text
+
+
+def _value(text: str, key: str) -> float:
+    (m,) = re.findall(rf"^{re.escape(key)}: (\S+)$", text, re.M)
+    return float(m)
+
+
+def test_eval_numbers_equal_a_hand_computation(runs):
+    text = runs["eval"]
+    found = [int(r["frame"]) for r in _golden()]
+    assert found[:4] == [28, 95, 131, 190] and found[4] - 205 > 30  # the premise of the numbers below
+    # 39 found, 4 true. Distances to the nearest found: |28-30| 2, |95-101| 6, |131-140| 9, |190-205| 15.
+    # ±0.25 s = 7.5 frames: 2 pairs (2, 6); ±0.5 s = 15 frames (inclusive) and ±1 s: all 4 (2, 6, 9, 15).
+    # P = k / 39, R = k / 4, F1 = 2PR / (P + R) = 2k / (39 + 4).
+    assert _value(text, "n_pred") == 39 and _value(text, "n_true") == 4
+    assert _value(text, "pred_per_min") == 31.2 and _value(text, "true_per_min") == 3.2  # 75 s
+    for tol, k, mae in (("0.25", 2, 4.0), ("0.5", 4, 8.0), ("1", 4, 8.0)):
+        assert _value(text, f"P@{tol}s") == round(k / 39, 3)
+        assert _value(text, f"R@{tol}s") == round(k / 4, 3)
+        assert _value(text, f"F1@{tol}s") == round(2 * k / 43, 3)
+        assert _value(text, f"MAE@{tol}s") == mae
+    assert "Mean difference 8.00 frames; unmatched predictions 35 (tolerance 30 frames)." in text
+    assert "| Threshold Difference | 2 | 6 | 9 | 15 |" in text
+    # Final decision latency (decided_at - frame) of the 39 golden boundaries, sorted: 55, 129, 190 x 32,
+    # 193, 195, 209, 211, 213. p50 = the 20th = 190 frames = 6.33 s; p95 (linear, at rank 0.95 * 38 = 36.1)
+    # = 209 + 0.1 * (211 - 209) = 209.2 frames = 6.97 s; max 213 frames = 7.10 s.
+    lags = sorted(int(r["decided_at"]) - int(r["frame"]) for r in _golden())
+    assert lags == [55, 129] + [190] * 32 + [193, 195, 209, 211, 213]
+    assert "latency final: n 39, p50 6.33 s, p95 6.97 s, max 7.10 s" in text
+    (prov,) = re.findall(r"^latency provisional: n (\d+), p50 ([\d.]+) s, p95 ([\d.]+) s", text, re.M)
+    assert int(prov[0]) >= 30 and float(prov[1]) < 6.33  # provisional ones come earlier than the final ones
