@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from livelaban import __version__
+from livelaban.config import ResampleConfig  # the one source of the defaults
 from livelaban.errors import LivelabanError
 
 
@@ -165,7 +166,7 @@ def _cmd_segment(args: argparse.Namespace) -> int:
     return 0
 
 
-def read_truth(path: str, *, rate_hz: float = 30.0) -> list[int]:
+def read_truth(path: str, *, rate_hz: float = ResampleConfig.rate_hz) -> list[int]:
     """True boundaries from a CSV with a `frame` column (model frames) or a `t_s` column (seconds)."""
     import csv
 

@@ -36,10 +36,12 @@ def _peaks(decided):
 
 
 def _offline(name, hist, **kw):
+    kw = {"locate": "max", **kw}  # the paper's; the default is the shipped config's (peaks.locate)
     return threshold_peaks(hist, **kw) if name == "threshold" else extrema_peaks(hist, **kw)
 
 
 def _picker(name, **kw):
+    kw = {"locate": "max", **kw}
     return ThresholdPicker(**kw) if name == "threshold" else ExtremaPicker(**kw)
 
 
@@ -79,8 +81,8 @@ def test_hand_made_histograms(name, case, hist, expected):
 
 def test_two_close_peaks_merge_when_the_dip_is_shallow():
     # the dip between the two peaks of TWO_CLOSE is ~7 deep: it splits them only when min_peak/prune allow
-    assert [f for f, _ in threshold_peaks(TWO_CLOSE, window=40, min_peak=60.0)] == [70]
-    assert [f for f, _ in extrema_peaks(TWO_CLOSE, prune=50.0)] == [70]
+    assert [f for f, _ in threshold_peaks(TWO_CLOSE, window=40, min_peak=60.0, locate="max")] == [70]
+    assert [f for f, _ in extrema_peaks(TWO_CLOSE, prune=50.0, locate="max")] == [70]
     flat = np.full(100, 7.0)
     assert threshold_peaks(flat, window=10, min_peak=0.0) == [] and extrema_peaks(flat, prune=1.0) == []
     assert threshold_peaks(np.zeros(0)) == [] and extrema_peaks(np.zeros(0)) == []
@@ -90,7 +92,7 @@ def test_two_close_peaks_merge_when_the_dip_is_shallow():
 def test_threshold_decision_lag():
     # Each boundary is decided when bin F + lag arrives, F being the first bin below the lower threshold.
     hist = TWO_CLOSE
-    picker = ThresholdPicker(window=40, min_peak=10.0)
+    picker = ThresholdPicker(window=40, min_peak=10.0, locate="max")
     assert picker.lag == 20
     lower = dynamic_threshold(hist, window=40) - 5.0
     decided = _online(picker, hist)
@@ -103,13 +105,13 @@ def test_threshold_decision_lag():
 
 def test_extrema_decision_lag():
     hist = SINGLE
-    picker = ExtremaPicker(prune=20.0)
+    picker = ExtremaPicker(prune=20.0, locate="max")
     assert picker.lag == 1
     ((f, h, at),) = _online(picker, hist)
     assert f == 80 and at == next(k for k in range(81, hist.size) if hist[k] <= h - 20.0)
     assert at - f == 4  # a Gaussian of width 4 falls by a third of its height in 4 bins
     cliff = np.r_[np.zeros(5), 30.0, 0.0, np.zeros(5)]
-    assert _online(ExtremaPicker(prune=20.0), cliff) == [(5, 30.0, 6)]  # decided by the next bin: lag 1
+    assert _online(ExtremaPicker(prune=20.0, locate="max"), cliff) == [(5, 30.0, 6)]  # decided by the next bin: lag 1
 
 
 def test_dynamic_threshold_edges():
@@ -135,8 +137,8 @@ any_hist = st.one_of(int_hists, float_hists, walk_hists)
 @SEEDED
 @given(hist=any_hist, window=st.sampled_from([2, 5, 10, 40, 100]), min_peak=st.sampled_from([0.0, 5.0, 20.0]))
 def test_threshold_online_equals_offline(hist, window, min_peak):
-    picker = ThresholdPicker(window=window, min_peak=min_peak)
-    offline = threshold_peaks(hist, window=window, min_peak=min_peak)
+    picker = ThresholdPicker(window=window, min_peak=min_peak, locate="max")
+    offline = threshold_peaks(hist, window=window, min_peak=min_peak, locate="max")
     first = _online(picker, hist)
     assert _peaks(first) == offline
     # flush reset the picker; an explicit reset after a partial stream as well: the replay is identical
@@ -150,8 +152,8 @@ def test_threshold_online_equals_offline(hist, window, min_peak):
 @SEEDED
 @given(hist=any_hist, prune=st.sampled_from([0.5, 5.0, 20.0]))
 def test_extrema_online_equals_offline(hist, prune):
-    picker = ExtremaPicker(prune=prune)
-    offline = extrema_peaks(hist, prune=prune)
+    picker = ExtremaPicker(prune=prune, locate="max")
+    offline = extrema_peaks(hist, prune=prune, locate="max")
     first = _online(picker, hist)
     assert _peaks(first) == offline
     half = len(hist) // 2
@@ -198,7 +200,7 @@ def _greedy_pruning(h, prune):
     prune=st.sampled_from([5.0, 20.0, 40.0]),
 )
 def test_extrema_rule_equals_smallest_pair_pruning_without_ties(hist, prune):
-    assert extrema_peaks(hist, prune=prune) == _greedy_pruning(hist, prune)
+    assert extrema_peaks(hist, prune=prune, locate="max") == _greedy_pruning(hist, prune)
 
 
 def _paper_like_histogram(seed=1234567890, n_frames=750, sigma=8.0):
@@ -248,8 +250,8 @@ def test_bad_input_and_parameters():
         ExtremaPicker(prune=0)
     with pytest.raises(ConfigError, match=r"peaks.method: expected 'threshold' or 'extrema', got 'x'"):
         make_picker("x")
-    assert make_picker("threshold", window=50).lag == 25
-    assert make_picker("extrema", prune=3.0).prune == 3.0
+    assert make_picker("threshold", window=50, min_gap=0).lag == 25
+    assert make_picker("extrema", prune=3.0, min_gap=0).prune == 3.0
 
 
 def test_docstring_examples():
@@ -327,7 +329,7 @@ def test_pruned_extrema_alternate_and_differ_by_prune(paper_hist):
     kinds = [k for _, _, k in pts]
     assert all(a == -b for a, b in zip(kinds, kinds[1:]))  # maxima and minima alternate
     assert all(abs(a[1] - b[1]) >= 20.0 for a, b in zip(pts, pts[1:]))
-    assert [(f, v) for f, v, k in pts if k == 1] == extrema_peaks(paper_hist, prune=20.0)
+    assert [(f, v) for f, v, k in pts if k == 1] == extrema_peaks(paper_hist, prune=20.0, locate="max")
     assert pruned_extrema(np.array([0.0, 4, 2, 5, 1, 1, 7, 6]), prune=3.0) == [
         (0, 0.0, -1), (3, 5.0, 1), (4, 1.0, -1), (6, 7.0, 1)
     ]
@@ -348,7 +350,8 @@ def test_pickle_mid_stream_continues_identically(name):
     assert rest_a == rest_b and len(rest_a) >= 1
 
 
-@pytest.mark.parametrize("make", [lambda: ThresholdPicker(window=20, min_peak=3.0), lambda: ExtremaPicker(prune=3.0)])
+@pytest.mark.parametrize("make", [lambda: ThresholdPicker(window=20, min_peak=3.0, locate="max"),
+                                  lambda: ExtremaPicker(prune=3.0, locate="max")])
 def test_settled_frame_is_never_undercut_by_a_later_boundary(make):
     # The segmenter retracts provisional boundaries behind `settled`: no boundary may come before it later.
     rng = np.random.default_rng(11)
@@ -374,7 +377,7 @@ def test_centroid_puts_one_boundary_between_the_two_edges_of_a_hold():
     # A hold between two strokes draws a peak at each stroke edge (frames 70 and 80 here, the left one
     # higher): the maximum sits on the edge, the centroid between the two, near the hold's middle (75).
     two_edges = np.round(_bump(200, 70, 30.0, 3.0) + _bump(200, 80, 26.0, 3.0), 6)
-    assert [f for f, _ in threshold_peaks(two_edges, window=40, min_peak=10.0)] == [70]
+    assert [f for f, _ in threshold_peaks(two_edges, window=40, min_peak=10.0, locate="max")] == [70]
     ((f, h),) = threshold_peaks(two_edges, window=40, min_peak=10.0, locate="centroid")
     assert 74 <= f <= 75 and h == two_edges[70]  # the height reported stays the maximum's
     ((f, h),) = extrema_peaks(two_edges, prune=20.0, locate="centroid")
@@ -402,7 +405,7 @@ def test_centroid_reach_bounds_the_mass():
 def test_threshold_centroid_online_equals_offline(hist, window, min_peak):
     picker = ThresholdPicker(window=window, min_peak=min_peak, locate="centroid")
     offline = threshold_peaks(hist, window=window, min_peak=min_peak, locate="centroid")
-    at_max = threshold_peaks(hist, window=window, min_peak=min_peak)
+    at_max = threshold_peaks(hist, window=window, min_peak=min_peak, locate="max")
     first = _online(picker, hist)
     assert _peaks(first) == offline
     assert [h for _, h in offline] == [h for _, h in at_max]  # same peaks, heights; only the frames move
@@ -415,7 +418,7 @@ def test_threshold_centroid_online_equals_offline(hist, window, min_peak):
 def test_extrema_centroid_online_equals_offline(hist, prune, reach):
     picker = ExtremaPicker(prune=prune, locate="centroid", reach=reach)
     offline = extrema_peaks(hist, prune=prune, locate="centroid", reach=reach)
-    at_max = extrema_peaks(hist, prune=prune)
+    at_max = extrema_peaks(hist, prune=prune, locate="max")
     first = _online(picker, hist)
     assert _peaks(first) == offline
     assert [h for _, h in offline] == [h for _, h in at_max]

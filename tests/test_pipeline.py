@@ -134,3 +134,67 @@ def test_nan_bursts_and_a_silent_source_keep_the_loop_running(setup):
     assert chain.segmenter.scorer.n_skipped > 0 and chain.segmenter.scorer.n_rated > 0
     assert chain.n_model_frames == len(setup["points"]) + 60  # the 2 s pause became 60 (NaN) model frames
     assert _finals(events)
+
+
+class _WithBadFrames:
+    """A real replay driver whose stream also carries, after its `at`-th frame, a frame of a performer it
+    never announced and a frame of performer A with one marker too many: bad input, as a live rig sees it."""
+
+    def __init__(self, driver, at: int):
+        self.driver, self.at, self.n = driver, at, 0
+
+    @property
+    def streams(self):
+        return self.driver.streams
+
+    @property
+    def counters(self):
+        return self.driver.counters
+
+    def __enter__(self):
+        self.driver.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self.driver.__exit__(*exc)
+
+    def read(self, timeout_s):
+        self.n += 1
+        if self.n == self.at + 1:
+            self._held = self.driver.read(timeout_s)
+            return dataclasses.replace(self._held, performer="nobody")
+        if self.n == self.at + 2:
+            wide = np.vstack([self._held.positions, self._held.positions[:1]])
+            return dataclasses.replace(self._held, performer="A", positions=wide)
+        if self.n == self.at + 3:
+            return self._held
+        return self.driver.read(timeout_s)
+
+
+def test_one_chain_per_performer_and_one_performers_failure_stops_no_other(setup):
+    """Three performers in one stream: A and B move as the demo does, C's markers fit no preset. A and B each
+    get their own chain and exactly the boundaries the single-performer run gives; C's chain cannot be built,
+    which is counted for each of its frames; two bad frames are counted as skips; nothing stops the loop."""
+    rec = setup["rec"]
+    names = rec.marker_names
+    both = np.concatenate([rec.positions, rec.positions, rec.positions[:, :2]], axis=1)
+    multi = dataclasses.replace(
+        rec, marker_names=(*(f"A:{n}" for n in names), *(f"B:{n}" for n in names), "C:hat", "C:shoe"),
+        positions=both)
+    driver = _WithBadFrames(ReplayDriver("in-memory", recording=multi, speed=0), at=3 * 700)
+    pipe, events = _run(setup, driver=driver, status_interval_s=1e9)
+    _, single = _run(setup)
+    assert sorted(pipe.chains) == ["A", "B"]  # one chain per performer; C has none
+    assert pipe.chains["A"] is not pipe.chains["B"] and pipe.chains["A"].segmenter is not pipe.chains["B"].segmenter
+    n = rec.n_frames
+    assert pipe.counters["frames"] == 3 * n + 2
+    assert pipe.counters["chain_errors"] == n  # every frame of C, counted, none fatal
+    assert pipe.counters["skipped"] == 2  # the unknown performer's frame and A's frame with a marker too many
+    assert "no marker preset fits this stream" in pipe.errors[0] and "'hat', 'shoe'" in pipe.errors[0]
+
+    want = repr([e for e in single if not isinstance(e, Status)])  # performer "0"
+    for who in ("A", "B"):
+        mine = [dataclasses.replace(e, performer="0") for e in events if not isinstance(e, Status) and e.performer == who]
+        assert repr(mine) == want  # every boundary and segment, provisional and retracted ones too
+        assert pipe.chains[who].n_model_frames == len(setup["points"])
+    assert len(_finals(single)) >= 3

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from livelaban.capture.frame import MODEL_POINTS
+from livelaban.config import MarkersConfig  # the one source of the defaults
 from livelaban.errors import BadFrame, ConfigError, MarkerMapError
 
 MAPPED_POINTS = MODEL_POINTS[:4]  # wrist, elbow, shoulder, sternum; the centroid is derived
@@ -232,8 +233,8 @@ class MarkerMap:
         cls,
         names: Iterable[str],
         *,
-        preset: str = "auto",
-        side: str = "right",
+        preset: str = MarkersConfig.preset,
+        side: str = MarkersConfig.side,
         overrides: Mapping[str, Sequence[str]] | None = None,
     ) -> MarkerMap:
         """Map a stream's marker names to the model's points.

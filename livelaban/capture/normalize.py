@@ -28,6 +28,7 @@ import math
 import numpy as np
 
 from livelaban.capture.frame import UP_AXES
+from livelaban.config import NormalizeConfig  # the one source of the defaults
 from livelaban.errors import BadFrame, ConfigError
 
 _MIN_LATERAL_M = 1e-6  # a shoulder closer to the vertical through the sternum gives no heading
@@ -80,7 +81,7 @@ class Normalizer:
         [0.5, -0.833, 0.0]
     """
 
-    def __init__(self, *, up_axis: str = "z", scale_frames: int = 30, mirror: bool = False) -> None:
+    def __init__(self, *, up_axis: str = "z", scale_frames: int = NormalizeConfig.scale_frames, mirror: bool = False) -> None:
         self._up = _check(up_axis, scale_frames)
         self.up_axis, self.scale_frames, self.mirror = up_axis, scale_frames, bool(mirror)
         self.reset()
@@ -138,7 +139,7 @@ def _basis_from_sums(
 
 
 def normalize_offline(
-    points: np.ndarray, *, up_axis: str = "z", scale_frames: int = 30, mirror: bool = False
+    points: np.ndarray, *, up_axis: str = "z", scale_frames: int = NormalizeConfig.scale_frames, mirror: bool = False
 ) -> np.ndarray:
     """Whole-take reference of `Normalizer`: `[n, 5, 3]` → `[n, 5, 3]` float32, windows taken directly."""
     up = _check(up_axis, scale_frames)

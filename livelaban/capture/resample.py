@@ -30,6 +30,7 @@ from collections import deque
 
 import numpy as np
 
+from livelaban.config import ResampleConfig as _RC  # the one source of the defaults
 from livelaban.errors import BadFrame, ConfigError
 
 _JITTER_PERIODS = 1.25  # bridge span = max_gap_s + this many source periods
@@ -69,7 +70,8 @@ class Resampler:
         7
     """
 
-    def __init__(self, *, source_rate_hz: float, rate_hz: float = 30.0, max_gap_s: float = 0.2) -> None:
+    def __init__(self, *, source_rate_hz: float, rate_hz: float = _RC.rate_hz,
+                 max_gap_s: float = _RC.max_gap_s) -> None:
         _check_rates(source_rate_hz, rate_hz, max_gap_s)
         self.source_rate_hz = float(source_rate_hz)
         self.rate_hz = float(rate_hz)
@@ -182,8 +184,8 @@ def resample_offline(
     times_s: np.ndarray,
     points: np.ndarray,
     *,
-    rate_hz: float = 30.0,
-    max_gap_s: float = 0.2,
+    rate_hz: float = _RC.rate_hz,
+    max_gap_s: float = _RC.max_gap_s,
     source_rate_hz: float | None = None,
 ) -> np.ndarray:
     """Whole-take reference of `Resampler`: `[n]` times and `[n, 5, 3]` points → `[m, 5, 3]` float32.

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from livelaban.config import ModelConfig  # the one source of the defaults
 from livelaban.errors import ModelError
 from livelaban.output.events import FACTORS
 
@@ -79,7 +80,7 @@ class EffortModel:
         meta: every metadata entry, decoded from JSON.
     """
 
-    def __init__(self, data: bytes, *, threads: int = 1, source: str = "<bytes>") -> None:
+    def __init__(self, data: bytes, *, threads: int = ModelConfig.threads, source: str = "<bytes>") -> None:
         if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
             raise ModelError(f"threads must be an int >= 1, got {threads!r}")
         self.threads = threads
@@ -96,7 +97,7 @@ class EffortModel:
         self._check_features()
 
     @classmethod
-    def load(cls, path: str | Path | None = None, *, threads: int = 1) -> EffortModel:
+    def load(cls, path: str | Path | None = None, *, threads: int = ModelConfig.threads) -> EffortModel:
         """Load the model at `path`, or the shipped `livelaban/models/effort.onnx` when None."""
         if path is None or str(path) == "":
             ref = resources.files("livelaban") / "models" / "effort.onnx"
@@ -114,7 +115,7 @@ class EffortModel:
         return cls(data, threads=threads, source=source)
 
     @classmethod
-    def from_bytes(cls, data: bytes, *, threads: int = 1) -> EffortModel:
+    def from_bytes(cls, data: bytes, *, threads: int = ModelConfig.threads) -> EffortModel:
         """Load a model from its serialised bytes (for example `train.export.tiny_ensemble(...)`)."""
         return cls(data, threads=threads, source="<bytes>")
 

@@ -32,10 +32,11 @@ from urllib.parse import parse_qsl, urlsplit
 from pythonosc import slip
 from pythonosc.osc_message_builder import OscMessageBuilder
 
+from livelaban.config import OscConfig  # the one source of the defaults
 from livelaban.errors import ConfigError, LivelabanError
 from livelaban.output.events import FACTORS, Boundary, Segment, Status
 
-DEFAULT_PREFIX = "/livelaban"
+DEFAULT_PREFIX = OscConfig.prefix
 BOUNDARY_STATUSES = ("provisional", "final", "retracted")
 STATUS_FPS_VALID, STATUS_LATENCY_VALID = 1, 2  # bits of the status message's valid_mask
 _INT32 = (-(2**31), 2**31 - 1)

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import sys
 
+from livelaban.config import ResampleConfig  # the one source of the defaults
 from livelaban.output.events import Boundary, Segment, Status
 
 
 class PrintSink:
     """Events as text lines on a stream (stdout by default), status ignored (the CLI prints it to stderr)."""
 
-    def __init__(self, stream=None, *, rate_hz: float = 30.0) -> None:
+    def __init__(self, stream=None, *, rate_hz: float = ResampleConfig.rate_hz) -> None:
         self.stream = stream if stream is not None else sys.stdout
         self.rate_hz = rate_hz
 

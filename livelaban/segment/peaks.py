@@ -29,9 +29,11 @@ from collections import deque
 
 import numpy as np
 
+from livelaban.config import PeaksConfig as _PC  # the one source of the defaults
 from livelaban.errors import BadFrame, ConfigError
 
 Peak = tuple[int, float]
+_REACH = max(1, _PC.window // 2)  # the extrema centroid's reach, as make_picker sets it
 LOCATES = ("max", "centroid")
 
 
@@ -119,7 +121,7 @@ class ThresholdPicker(_Stream):
         [(3, 6.0)]
     """
 
-    def __init__(self, *, window: int = 100, min_peak: float = 20.0, locate: str = "max") -> None:
+    def __init__(self, *, window: int = _PC.window, min_peak: float = _PC.min_peak, locate: str = _PC.locate) -> None:
         if isinstance(window, bool) or not isinstance(window, int) or window < 2:
             raise ConfigError(f"window must be an int >= 2 bins, got {window!r}")
         self.window = window
@@ -218,7 +220,7 @@ class ThresholdPicker(_Stream):
         return [(f + first_frame, v) for f, v in peaks]
 
 
-def dynamic_threshold(hist: np.ndarray, *, window: int = 100) -> np.ndarray:
+def dynamic_threshold(hist: np.ndarray, *, window: int = _PC.window) -> np.ndarray:
     """Per bin f, the mean of the bins f − window//2 .. f + window//2 that exist (the dynamic threshold)."""
     h = np.asarray(hist, dtype=np.float64)
     half = window // 2
@@ -226,8 +228,8 @@ def dynamic_threshold(hist: np.ndarray, *, window: int = 100) -> np.ndarray:
     return np.array([_window_mean(h[max(0, f - half) : min(n, f + half + 1)].tolist()) for f in range(n)])
 
 
-def threshold_peaks(hist: np.ndarray, *, window: int = 100, min_peak: float = 20.0,
-                    locate: str = "max") -> list[Peak]:
+def threshold_peaks(hist: np.ndarray, *, window: int = _PC.window, min_peak: float = _PC.min_peak,
+                    locate: str = _PC.locate) -> list[Peak]:
     """Offline dual dynamic threshold on a whole histogram: boundaries as (frame, height)."""
     ThresholdPicker(window=window, min_peak=min_peak, locate=locate)  # checks the parameters
     h = np.asarray(hist, dtype=np.float64)
@@ -290,7 +292,7 @@ class ExtremaPicker(_Stream):
         [(3, 5.0), (6, 7.0)]
     """
 
-    def __init__(self, *, prune: float = 20.0, locate: str = "max", reach: int = 50) -> None:
+    def __init__(self, *, prune: float = _PC.prune, locate: str = _PC.locate, reach: int = _REACH) -> None:
         self.prune = _check_number("prune", prune, low=0.0, strict=True)
         self.locate = _check_locate(locate)
         self.reach = _check_int("reach", reach, low=1)
@@ -409,7 +411,7 @@ def turning_points(hist: np.ndarray) -> np.ndarray:
     return np.r_[idx[0], inner, idx[-1]]
 
 
-def pruned_extrema(hist: np.ndarray, *, prune: float = 20.0) -> list[tuple[int, float, int]]:
+def pruned_extrema(hist: np.ndarray, *, prune: float = _PC.prune) -> list[tuple[int, float, int]]:
     """The surviving maxima and minima as (frame, height, +1 for a maximum / −1 for a minimum), in order.
 
     Lists the local extrema (`turning_points`), then walks them once: the pending extremum is kept until
@@ -446,7 +448,8 @@ def pruned_extrema(hist: np.ndarray, *, prune: float = 20.0) -> list[tuple[int, 
     return out
 
 
-def extrema_peaks(hist: np.ndarray, *, prune: float = 20.0, locate: str = "max", reach: int = 50) -> list[Peak]:
+def extrema_peaks(hist: np.ndarray, *, prune: float = _PC.prune, locate: str = _PC.locate,
+                  reach: int = _REACH) -> list[Peak]:
     """Offline pruned extrema on a whole histogram: the surviving maxima as (frame, height), each at its
     maximum or at its centroid (see `ExtremaPicker`)."""
     _check_locate(locate)
@@ -554,8 +557,8 @@ class SpacedPicker:
         return spaced_peaks(self.picker.peaks_in(values, first_frame), min_gap=self.min_gap)
 
 
-def make_picker(method: str, *, window: int = 100, min_peak: float = 20.0, prune: float = 20.0,
-                locate: str = "max", min_gap: int = 0):
+def make_picker(method: str, *, window: int = _PC.window, min_peak: float = _PC.min_peak,
+                prune: float = _PC.prune, locate: str = _PC.locate, min_gap: int = _PC.min_gap):
     """The picker named by `peaks.method` in the config: "threshold" or "extrema", located by `locate`
     (the extrema picker's centroid reaches ``window // 2`` bins, as the threshold picker's does), wrapped in
     a `SpacedPicker` when `min_gap` > 0."""

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from livelaban.config import ScorerConfig as _SC  # the one source of the defaults
+
 VOTES = ("hard", "soft")
 
 
@@ -81,8 +83,8 @@ class IncrementalScorer:
         [0, 0, 0, 0, 0, 2, 4, 4]
     """
 
-    def __init__(self, *, model, min_len: int = 20, max_len: int = 100, vote: str = "hard",
-                 confidence: float = 0.5) -> None:
+    def __init__(self, *, model, min_len: int = _SC.min_len, max_len: int = _SC.max_len, vote: str = _SC.vote,
+                 confidence: float = _SC.confidence) -> None:
         shifts = np.asarray(model.shifts, dtype=np.int64)
         if shifts.ndim != 2 or shifts.shape[1] != 2 or len(shifts) == 0:
             raise ValueError(f"model.shifts must be [N, 2], got shape {shifts.shape}")
@@ -173,8 +175,8 @@ def _prepares(model) -> bool:
     return callable(getattr(model, "prepare", None)) and callable(getattr(model, "rate_prepared", None))
 
 
-def score_offline(rows_by_end: np.ndarray, model, *, min_len: int = 20, max_len: int = 100,
-                  vote: str = "hard", confidence: float = 0.5, first_end: int = 0):
+def score_offline(rows_by_end: np.ndarray, model, *, min_len: int = _SC.min_len, max_len: int = _SC.max_len,
+                  vote: str = _SC.vote, confidence: float = _SC.confidence, first_end: int = 0):
     """The paper's exhaustive search over every candidate segment of a whole recording.
 
     `rows_by_end[j]` holds the features of the segments ending at frame `first_end + j`, one row per length

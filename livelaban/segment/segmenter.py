@@ -23,6 +23,10 @@ from collections import deque
 
 import numpy as np
 
+from livelaban.config import (  # the one source of the defaults
+    ResampleConfig,
+    ScorerConfig,
+)
 from livelaban.errors import ConfigError
 from livelaban.output.events import Boundary, Segment
 from livelaban.segment.histogram import BoundaryHistogram
@@ -49,9 +53,9 @@ class Segmenter:
     """
 
     def __init__(self, *, features, scorer: IncrementalScorer, picker, provisional_picker=None,
-                 rate_hz: float = 30.0, time_origin_s: float = 0.0, match_tol: int = 10,
+                 rate_hz: float = ResampleConfig.rate_hz, time_origin_s: float = 0.0, match_tol: int = 10,
                  performer: str = "0", effort_horizon: int = 2048, keep_trace: bool = False,
-                 start_weight: float = 1.0) -> None:
+                 start_weight: float = ScorerConfig.start_weight) -> None:
         if rate_hz <= 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
         if not (isinstance(start_weight, (int, float)) and math.isfinite(start_weight) and start_weight >= 0):
