@@ -87,6 +87,36 @@ def test_online_equals_offline_histogram_and_boundaries(model, method):
     assert [(s.start, s.end) for s in segments] == list(zip([f for f, _ in finals][:-1], [f for f, _ in finals][1:]))
 
 
+def _fates(events, match_tol):
+    """What became of each provisional boundary, read from the event stream in order, by the segmenter's rule:
+    a final boundary confirms the open provisional one nearest to it within `match_tol` (ties: the earlier
+    frame); a retraction closes an open one. Fails if a provisional boundary is announced twice while open,
+    retracted when it was confirmed or already retracted (never both, each exactly once), confirmed by a
+    final boundary decided after its retraction could have been (a retracted one is never confirmed later:
+    no final boundary within `match_tol` of it comes after the retraction), or left open at the end."""
+    open_, fate, retracted_at = {}, {}, {}
+    for i, e in enumerate(events):
+        if not isinstance(e, Boundary):
+            continue
+        if e.status == "provisional":
+            assert e.frame not in open_ and e.frame not in fate, f"provisional {e.frame} announced twice"
+            open_[e.frame] = e
+        elif e.status == "final":
+            assert all(abs(e.frame - r) > match_tol for r in retracted_at), f"final {e.frame} after a retraction"
+            near = [f for f in open_ if abs(f - e.frame) <= match_tol]
+            if near:
+                f = min(near, key=lambda f: (abs(f - e.frame), f))
+                del open_[f]
+                fate[f] = "confirmed"
+        elif e.status == "retracted":
+            assert e.frame in open_, f"retracted {e.frame}: {fate.get(e.frame, 'never announced')}"
+            del open_[e.frame]
+            fate[e.frame] = "retracted"
+            retracted_at[e.frame] = i
+    assert not open_, f"left unresolved at the end: {sorted(open_)}"
+    return fate
+
+
 def test_provisional_boundaries_come_early_and_are_resolved(model):
     points = _motion(900, seed=2)
     seg = _segmenter(model, ThresholdPicker(window=100, min_peak=30.0), ThresholdPicker(window=100, min_peak=15.0))
@@ -95,16 +125,9 @@ def test_provisional_boundaries_come_early_and_are_resolved(model):
     finals = [e for e in events if isinstance(e, Boundary) and e.status == "final"]
     retracted = [e for e in events if isinstance(e, Boundary) and e.status == "retracted"]
     assert prov and finals
-    # Each provisional boundary is confirmed by a final one within match_tol, or retracted: never both, never neither.
-    # Each provisional boundary is resolved: retracted, or confirmed by a final one within match_tol; and a
-    # retracted one is never confirmed afterwards (no final boundary near it is decided after the retraction).
-    events_order = {id(e): i for i, e in enumerate(events)}
-    for p in prov:
-        gone = [r for r in retracted if r.frame == p.frame]
-        near = [f for f in finals if abs(f.frame - p.frame) <= seg.match_tol]
-        assert gone or near
-        for r in gone:
-            assert all(events_order[id(f)] < events_order[id(r)] for f in near)
+    fates = _fates(events, seg.match_tol)
+    assert sorted(fates) == sorted(p.frame for p in prov)
+    assert "confirmed" in fates.values()
     assert retracted  # the test session has both kinds
     # Provisional decisions come from the end votes: well before the final ones of the same boundary.
     lead = [min(f.decided_at for f in finals if abs(f.frame - p.frame) <= seg.match_tol) - p.decided_at
@@ -157,8 +180,9 @@ def test_centroid_and_spacing_online_equal_offline_with_provisional(model, metho
     provs = [e for e in events if isinstance(e, Boundary) and e.status == "provisional"]
     gone = {e.frame for e in events if isinstance(e, Boundary) and e.status == "retracted"}
     assert provs
-    for pv in provs:  # each resolved: confirmed by a final boundary within match_tol, or retracted
-        assert pv.frame in gone or any(abs(f.frame - pv.frame) <= seg.match_tol for f in finals)
+    fates = _fates(events, seg.match_tol)  # each resolved exactly once: confirmed or retracted
+    assert sorted(fates) == sorted(pv.frame for pv in provs)
+    assert {f for f, fate in fates.items() if fate == "retracted"} == gone
 
 
 def test_start_weight_online_equals_offline(model):

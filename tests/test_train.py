@@ -100,7 +100,10 @@ def test_quick_training_report(quick_runs):
     rows = rep["n_session_rows"]
     assert rows["miscut"] == QUICK.miscut_sessions * QUICK.miscut_per_session and rows["gestures"] >= 3
     (check,) = rep["check_sessions"]
-    assert check["seed"] == 20_000 and 0.0 <= check["auc"] <= 1.0 and check["n_candidates"] > 600
+    assert check["seed"] == 20_000 and check["n_candidates"] > 600
+    # the rating ranks well-cut candidates above mis-cut ones better than chance (0.5): 0.649 for the quick
+    # model of seed 0 (deterministic, see test_quick_training_is_deterministic)
+    assert 0.6 < check["auc"] <= 1.0
     assert model.meta["accuracy"]["variant_test"] == pytest.approx(avg["variant_test"], abs=1e-4)
 
 
