@@ -11,7 +11,7 @@ its `Frame`.
 Decode (CPU time of this process, the best of passes over 2000 frames, at least S seconds per row):
 - natnet: a real Motive 3.0 frame (tests' shared data) widened to one performer of 50 labeled markers (one in
   eight occluded) with its marker set and rigid body, in the 3.0 and 4.1 layouts. "decode" is
-  `natnet_protocol.decode_frame`, "session" adds the conversion to a named `Frame` (`NatNetSession.feed`).
+  `natnet_decode.decode_frame`, "session" adds the conversion to a named `Frame` (`NatNetSession.feed`).
 - qtm: data packets with one 3D component of 50 labeled markers (one in eight missing), or the 3D residuals
   variant. "decode" is `qtm_protocol.decode_data`, "session" adds `QtmSession.feed` (mm -> m, NaN rows, frame
   numbers), "stream" cuts a TCP byte stream in 1460-byte segments with `PacketReader` first, as the driver does.
@@ -71,7 +71,9 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the test peers: QTM server, emulators
 
 from livelaban.drivers import fob_protocol as fob  # noqa: E402
-from livelaban.drivers import natnet_protocol as nn  # noqa: E402
+from livelaban.drivers import natnet_decode as nd  # noqa: E402
+from livelaban.drivers import natnet_encode as ne  # noqa: E402
+from livelaban.drivers import natnet_messages as nm  # noqa: E402
 from livelaban.drivers import polhemus_protocol as ph  # noqa: E402
 from livelaban.drivers import qtm_protocol as qp  # noqa: E402
 from livelaban.drivers import vmc  # noqa: E402
@@ -113,26 +115,26 @@ def _best_rate(run_pass: Callable[[], None], n_items: int, seconds: float) -> fl
 # ------------------------------------------------------------------------------------------------ natnet
 
 
-def natnet_packets(version: nn.Version) -> tuple[bytes, bytes]:
+def natnet_packets(version: nm.Version) -> tuple[bytes, bytes]:
     """(frame of 50 markers, model definitions naming them) in `version`'s layout."""
-    base = nn.decode((NATNET_DATA / "mocapframe_packet_v3.bin").read_bytes(), nn.Version(3))
+    base = nd.decode((NATNET_DATA / "mocapframe_packet_v3.bin").read_bytes(), nm.Version(3))
     rng = np.random.default_rng(0)
-    lm = np.zeros(N_MARKERS, nn.MARKER_DTYPE)
+    lm = np.zeros(N_MARKERS, nm.MARKER_DTYPE)
     lm["id"] = (1 << 16) | np.arange(1, N_MARKERS + 1)
     lm["pos"] = rng.normal(0.0, 0.5, (N_MARKERS, 3)) + [0.0, 1.0, 0.0]
     lm["size"], lm["residual"] = 0.014, 0.0004
-    lm["params"] = np.where(np.arange(N_MARKERS) % 8 == 3, nn.OCCLUDED | nn.HAS_MODEL, nn.PC_SOLVED | nn.HAS_MODEL)
-    rb = np.zeros(1, nn.RIGID_BODY_DTYPE)
+    lm["params"] = np.where(np.arange(N_MARKERS) % 8 == 3, nm.OCCLUDED | nm.HAS_MODEL, nm.PC_SOLVED | nm.HAS_MODEL)
+    rb = np.zeros(1, nm.RIGID_BODY_DTYPE)
     rb["id"], rb["rot"], rb["params"] = 1, (0.0, 0.0, 0.0, 1.0), 1
-    frame = nn.FrameOfData(
-        base.frame_number, (nn.MarkerSet("Performer", lm["pos"].copy()),), np.zeros((0, 3), np.float32),
-        nn.RigidBodies(rb), (), (), nn.Markers(lm), (), (), 0, 0, base.timestamp_s, base.stamp_mid_exposure,
+    frame = nm.FrameOfData(
+        base.frame_number, (nm.MarkerSet("Performer", lm["pos"].copy()),), np.zeros((0, 3), np.float32),
+        nm.RigidBodies(rb), (), (), nm.Markers(lm), (), (), 0, 0, base.timestamp_s, base.stamp_mid_exposure,
         base.stamp_data_received, base.stamp_transmit,
     )
     names = tuple(f"M{i:02d}" for i in range(1, N_MARKERS + 1))
-    defs = nn.ModelDefinitions((nn.MarkerSetDescription("Performer", names),
-                                nn.RigidBodyDescription("Performer", 1, -1, (0.0, 0.0, 0.0))))
-    return nn.encode_frame(frame, version), nn.encode_model_definitions(defs, version)
+    defs = nm.ModelDefinitions((nm.MarkerSetDescription("Performer", names),
+                                nm.RigidBodyDescription("Performer", 1, -1, (0.0, 0.0, 0.0))))
+    return ne.encode_frame(frame, version), ne.encode_model_definitions(defs, version)
 
 
 def _numbered(packet: bytes, number: int) -> bytes:
@@ -141,14 +143,14 @@ def _numbered(packet: bytes, number: int) -> bytes:
 
 def decode_natnet(seconds: float) -> list[Row]:
     rows = []
-    for version in (nn.Version(3, 0), nn.Version(4, 1)):
+    for version in (nm.Version(3, 0), nm.Version(4, 1)):
         packet, defs = natnet_packets(version)
         packets = [_numbered(packet, k) for k in range(1, N_FRAMES + 1)]
         session = NatNetSession(version=version, names_wait_s=0.0)
 
         def decode() -> None:
             for p in packets:
-                nn.decode_frame(p, version)
+                nd.decode_frame(p, version)
 
         def feed() -> None:
             session.reset()
@@ -169,7 +171,7 @@ def _motive(packet: bytes, defs: bytes, n_frames: int, port_q, sent_q) -> None:
     server.bind(("127.0.0.1", 0))
     server.settimeout(5.0)
     port_q.put(server.getsockname()[1])
-    info = nn.encode_server_info(nn.ServerInfo("Motive", nn.Version(3, 1), nn.Version(4, 1), 10_000_000, 0,
+    info = ne.encode_server_info(nm.ServerInfo("Motive", nm.Version(3, 1), nm.Version(4, 1), 10_000_000, 0,
                                                False, "0.0.0.0"))
     client = None
     while True:
@@ -192,7 +194,7 @@ def _motive(packet: bytes, defs: bytes, n_frames: int, port_q, sent_q) -> None:
 
 
 def latency_natnet(seconds: float) -> list[str]:
-    packet, defs = natnet_packets(nn.Version(4, 1))
+    packet, defs = natnet_packets(nm.Version(4, 1))
     n_frames = int(seconds * RATE_HZ)
     ctx = mp.get_context("fork")
     port_q, sent_q = ctx.Queue(), ctx.Queue()

@@ -29,7 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_drivers as bd  # noqa: E402  (the packets of the decode benchmark)
-from livelaban.drivers import natnet_protocol as nn  # noqa: E402
+from livelaban.drivers import natnet_messages as nm  # noqa: E402
 from livelaban.drivers import qtm_protocol as qp  # noqa: E402
 from livelaban.drivers import vmc  # noqa: E402
 from livelaban.drivers.natnet import NatNetSession  # noqa: E402
@@ -59,7 +59,7 @@ def cases(n: int) -> list[tuple[str, Callable[[], Callable[[int], object]]]]:
     word = struct.Struct(">230I")
 
     def natnet():
-        version = nn.Version(4, 1)
+        version = nm.Version(4, 1)
         packet, defs = bd.natnet_packets(version)
         packets = [bd._numbered(packet, k) for k in range(1, n + 1)]
         session = NatNetSession(version=version, names_wait_s=0.0)

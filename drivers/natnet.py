@@ -40,7 +40,10 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-from livelaban.drivers import natnet_protocol as nn
+from livelaban.drivers import natnet_decode as nd
+from livelaban.drivers import natnet_encode as ne
+from livelaban.drivers import natnet_layout as nl
+from livelaban.drivers import natnet_messages as nm
 from livelaban.drivers.base import (
     Option,
     at_least,
@@ -65,7 +68,7 @@ MAX_FRAME_LAYOUTS = 16  # frame layouts remembered (by packet length) for the fa
 _UNSEEN = object()
 _NAN3 = np.full(3, np.nan, "<f4").tobytes()
 _PAD = _NAN3 + b"\x01\x00"  # appended to a packet for the rows no marker fills: NaN positions, occluded
-_ODD = bytes(b & nn.OCCLUDED for b in range(256))  # a params low byte -> its occluded bit
+_ODD = bytes(b & nm.OCCLUDED for b in range(256))  # a params low byte -> its occluded bit
 _INF, _MINUS_INF = np.float32(np.inf).tobytes(), np.float32(-np.inf).tobytes()
 _COPIED_KEYS = ("malformed", "dropped", "duplicates", "rewinds", "unnamed", "overflow")  # overflow last
 _COPIED = operator.itemgetter(*_COPIED_KEYS)  # the session's counters the driver shows (a change is looked for)
@@ -75,7 +78,7 @@ _COPIED = operator.itemgetter(*_COPIED_KEYS)  # the session's counters the drive
 class NatNetFrame(Frame):
     """A `Frame` with what the sender said beside the markers: the decoded packet and its clock frequency."""
 
-    data: nn.FrameOfData | None = None
+    data: nm.FrameOfData | None = None
     clock_hz: int = 0
 
     @property
@@ -110,7 +113,7 @@ def _unique(names: list[str]) -> tuple[str, ...]:
     return tuple(out)
 
 
-def layouts_from(defs: nn.ModelDefinitions) -> dict[str, _Layout]:
+def layouts_from(defs: nm.ModelDefinitions) -> dict[str, _Layout]:
     """Performer layouts from model definitions (see the module docstring)."""
     sets = {d.name: d.marker_names for d in defs.marker_sets if d.name != ALL_SET}
     out: dict[str, _Layout] = {}
@@ -138,7 +141,7 @@ class NatNetSession:
 
     Args:
         version: the NatNet version to decode with; None learns it from the server info (or, before that,
-            from the frames themselves with `natnet_protocol.detect_frame_version`).
+            from the frames themselves with `natnet_decode.detect_frame_version`).
         names_wait_s: how long frames wait for the model definitions before the fallback names them.
         max_held: how many frames may wait; beyond it the oldest is dropped (counted as overflow).
         up_axis, source: copied into every `StreamInfo`.
@@ -150,11 +153,11 @@ class NatNetSession:
     """
 
     def __init__(
-        self, *, version: nn.Version | None = None, names_wait_s: float = 1.0, max_held: int = 256,
+        self, *, version: nm.Version | None = None, names_wait_s: float = 1.0, max_held: int = 256,
         up_axis: str = "y", source: str = "natnet",
     ) -> None:
         if version is not None:
-            version = nn.check_version(version)
+            version = nm.check_version(version)
         if not names_wait_s >= 0:
             raise DriverError(f"natnet: names wait must be >= 0 s, got {names_wait_s!r}")
         if max_held < 1:
@@ -172,9 +175,9 @@ class NatNetSession:
         self.counters.clear()
         self.counters.update({"packets": 0, "frames_of_data": 0, "malformed": 0, "dropped": 0, "duplicates": 0,
                               "rewinds": 0, "overflow": 0, "unnamed": 0, "other": 0})
-        self.version: nn.Version | None = self.fixed_version
-        self.server_info: nn.ServerInfo | None = None
-        self.definitions: nn.ModelDefinitions | None = None
+        self.version: nm.Version | None = self.fixed_version
+        self.server_info: nm.ServerInfo | None = None
+        self.definitions: nm.ModelDefinitions | None = None
         self.rate_hz = 0.0
         self.need_definitions = True  # the driver sends a request and clears this
         self.last_error: str | None = None
@@ -182,13 +185,13 @@ class NatNetSession:
         self._known_models: set[int] = set()
         self._rebuild()
         self._fallback = False
-        self._held: deque[tuple[nn.FrameOfData, float]] = deque()
+        self._held: deque[tuple[nm.FrameOfData, float]] = deque()
         self._held_since: float | None = None
         self._last_number: int | None = None
         self._pending_requests: deque[str] = deque(maxlen=16)
         self._detected = False  # the version was guessed from a frame; a server info overrides it
-        self._frame_layouts: dict[int, nn.FrameLayout | None] = {}  # by packet length; None: not learnable
-        self._decoded_by: nn.FrameLayout | None = None  # the layout that decoded the last frame, if one did
+        self._frame_layouts: dict[int, nl.FrameLayout | None] = {}  # by packet length; None: not learnable
+        self._decoded_by: nl.FrameLayout | None = None  # the layout that decoded the last frame, if one did
 
     # ------------------------------------------------------------------------------------------- input
 
@@ -201,11 +204,11 @@ class NatNetSession:
         self.counters["packets"] += 1
         try:
             return self._feed(packet, recv_s)
-        except nn.UnsupportedVersion as exc:
+        except nm.UnsupportedVersion as exc:
             self.counters["malformed"] += 1
             self.last_error = str(exc)
             return []
-        except nn.MalformedPacket as exc:
+        except nm.MalformedPacket as exc:
             self.counters["malformed"] += 1
             self.last_error = str(exc)
             return []
@@ -224,51 +227,51 @@ class NatNetSession:
             if frame is not None:
                 self._decoded_by = layout
                 return self._on_frame(frame, recv_s, packet)
-        message_id, payload = nn.split_header(packet)
-        if message_id == nn.MessageId.FRAME_OF_DATA:
+        message_id, payload = nd.split_header(packet)
+        if message_id == nm.MessageId.FRAME_OF_DATA:
             if self.version is None:
-                self.version, self._detected = nn.detect_frame_version(packet), True
+                self.version, self._detected = nd.detect_frame_version(packet), True
             return self._on_frame(self._decode_frame(packet), recv_s, packet)
-        if message_id == nn.MessageId.SERVER_INFO:
-            info = nn.decode(packet)
+        if message_id == nm.MessageId.SERVER_INFO:
+            info = nd.decode(packet)
             self.server_info = info
             if self.fixed_version is None:
-                self.version, self._detected = nn.check_version(info.natnet_version), False
+                self.version, self._detected = nm.check_version(info.natnet_version), False
             return []
-        if message_id == nn.MessageId.MODELDEF:
+        if message_id == nm.MessageId.MODELDEF:
             self._on_definitions(self._decode_definitions(packet))
             return self._release() if self._held else []
-        if message_id in (nn.MessageId.RESPONSE, nn.MessageId.UNRECOGNIZED_REQUEST):
+        if message_id in (nm.MessageId.RESPONSE, nm.MessageId.UNRECOGNIZED_REQUEST):
             command = self._pending_requests.popleft() if self._pending_requests else None
-            if command == "FrameRate" and message_id == nn.MessageId.RESPONSE and len(payload) == 4:
+            if command == "FrameRate" and message_id == nm.MessageId.RESPONSE and len(payload) == 4:
                 (rate,) = struct.unpack("<f", payload)
                 if np.isfinite(rate) and rate > 0 and float(rate) != self.rate_hz:
                     self.rate_hz = float(rate)
                     for lay in self._layouts.values():
                         self._stream(lay)
             return []
-        nn.decode(packet)  # anything else must at least be a well-formed message
+        nd.decode(packet)  # anything else must at least be a well-formed message
         self.counters["other"] += 1
         return []
 
-    def _decode_frame(self, packet: bytes) -> nn.FrameOfData:
-        """`nn.decode_frame`; the frame's layout is learned for the next frames of its length (`_feed`)."""
+    def _decode_frame(self, packet: bytes) -> nm.FrameOfData:
+        """`nd.decode_frame`; the frame's layout is learned for the next frames of its length (`_feed`)."""
         n = len(packet)
         layout = self._frame_layouts.get(n, _UNSEEN)
         self._decoded_by = None
-        frame = nn.decode_frame(packet, self.version)  # raises for a malformed packet: nothing is learned
+        frame = nd.decode_frame(packet, self.version)  # raises for a malformed packet: nothing is learned
         if layout is _UNSEEN or layout is not None:  # new length, or a changed layout: learn it
             if len(self._frame_layouts) >= MAX_FRAME_LAYOUTS:
                 self._frame_layouts.clear()
-            self._frame_layouts[n] = nn.FrameLayout.learn(packet, self.version)
+            self._frame_layouts[n] = nl.FrameLayout.learn(packet, self.version)
         return frame
 
-    def _decode_definitions(self, packet: bytes) -> nn.ModelDefinitions:
+    def _decode_definitions(self, packet: bytes) -> nm.ModelDefinitions:
         if self.version is not None and not self._detected:
-            return nn.decode(packet, self.version)
-        return nn.decode_model_definitions(packet)  # the version is not known: the layout that fits exactly
+            return nd.decode(packet, self.version)
+        return nd.decode_model_definitions(packet)  # the version is not known: the layout that fits exactly
 
-    def _on_definitions(self, defs: nn.ModelDefinitions) -> None:
+    def _on_definitions(self, defs: nm.ModelDefinitions) -> None:
         self.definitions = defs
         self.need_definitions = False
         self._layouts = layouts_from(defs)
@@ -315,7 +318,7 @@ class NatNetSession:
             self.streams = {**self.streams, lay.name: StreamInfo(lay.name, lay.marker_names, self.rate_hz,
                                                                   self.up_axis, self.source)}
 
-    def _on_frame(self, frame: nn.FrameOfData, recv_s: float, packet: bytes | None = None) -> list[NatNetFrame]:
+    def _on_frame(self, frame: nm.FrameOfData, recv_s: float, packet: bytes | None = None) -> list[NatNetFrame]:
         number = frame.frame_number
         last = self._last_number
         if last is not None:
@@ -347,7 +350,7 @@ class NatNetSession:
             frame, recv_s = self._held.popleft()
             try:
                 out.extend(self._convert(frame, recv_s))
-            except nn.MalformedPacket as exc:  # one bad held frame is counted; the others still come out
+            except nm.MalformedPacket as exc:  # one bad held frame is counted; the others still come out
                 self.counters["malformed"] += 1
                 self.last_error = str(exc)
         self._held_since = None
@@ -355,7 +358,7 @@ class NatNetSession:
 
     # ------------------------------------------------------------------------------------- conversion
 
-    def _fallback_layouts(self, lm: nn.Markers) -> None:
+    def _fallback_layouts(self, lm: nm.Markers) -> None:
         models = lm.model_ids
         for model in np.unique(models[models != 0]).tolist():
             name = f"model{model}"
@@ -370,7 +373,7 @@ class NatNetSession:
             self._stream(lay)
             self._rebuild()
 
-    def _place(self, lm: nn.Markers, key: bytes) -> tuple:
+    def _place(self, lm: nm.Markers, key: bytes) -> tuple:
         """Where the labeled markers with these ids go (kept for the next frames with the same ids): records
         `src` to buffer `rows`, active markers' records `idx` to rows `act` (or None), the unnamed count, and
         whether a model unknown to the definitions is among them."""
@@ -412,8 +415,8 @@ class NatNetSession:
         # or less) with their labeled markers at the same place share this plan
         pad = -len(_PAD)
         start = np.where(record >= 0, at + record * stride, 0)
-        pos_at = nn.MARKER_DTYPE.fields["pos"][1]
-        params_at = nn.MARKER_DTYPE.fields["params"][1]  # little-endian: the occluded bit is in its low byte
+        pos_at = nm.MARKER_DTYPE.fields["pos"][1]
+        params_at = nm.MARKER_DTYPE.fields["params"][1]  # little-endian: the occluded bit is in its low byte
         pos = np.where(record >= 0, start + pos_at, pad).tolist()
         params = np.where(record >= 0, start + params_at, pad + 12).tolist()
         get_rows = operator.itemgetter(*(slice(a, a + 12) for a in pos), slice(0, 0))  # never a lone item
@@ -425,7 +428,7 @@ class NatNetSession:
             return None
         return (labeled, get_ids, expected, get_rows, get_flags, unnamed, unknown, len(placed) > 0)
 
-    def _convert(self, frame: nn.FrameOfData, recv_s: float, packet: bytes | None = None) -> list[NatNetFrame]:
+    def _convert(self, frame: nm.FrameOfData, recv_s: float, packet: bytes | None = None) -> list[NatNetFrame]:
         lm = frame.labeled_markers
         if self._fallback:
             self._fallback_layouts(lm)
@@ -441,13 +444,13 @@ class NatNetSession:
             while i >= 0:
                 rows[12 * i : 12 * i + 12] = _NAN3
                 i = flags.find(1, i + 1)
-            buf = np.frombuffer(rows, nn.VEC3_DTYPE)
+            buf = np.frombuffer(rows, nm.VEC3_DTYPE)
             if g[5]:
                 self.counters["unnamed"] += g[5]
             if g[6]:
                 self.need_definitions = True
             if g[7] and (_INF in rows or _MINUS_INF in rows) and np.isinf(buf).any():
-                raise nn.MalformedPacket(f"frame {frame.frame_number}: infinite labeled marker position")
+                raise nm.MalformedPacket(f"frame {frame.frame_number}: infinite labeled marker position")
             return self._frames(frame, recv_s, buf)
         # every labeled performer's rows in one buffer: row = base[model] + marker id - 1
         buf = np.full((self._n_rows, 3), np.nan, dtype=np.float32)
@@ -472,10 +475,10 @@ class NatNetSession:
             if unknown:
                 self.need_definitions = True  # a model the definitions do not name yet
             if (len(rows) or idx is not None) and np.isinf(buf).any():
-                raise nn.MalformedPacket(f"frame {frame.frame_number}: infinite labeled marker position")
+                raise nm.MalformedPacket(f"frame {frame.frame_number}: infinite labeled marker position")
         return self._frames(frame, recv_s, buf)
 
-    def _frames(self, frame: nn.FrameOfData, recv_s: float, buf: np.ndarray) -> list[NatNetFrame]:
+    def _frames(self, frame: nm.FrameOfData, recv_s: float, buf: np.ndarray) -> list[NatNetFrame]:
         """One `NatNetFrame` per performer: the labeled ones' rows of `buf`, then the marker set ones."""
         clock = self.server_info.clock_hz if self.server_info and self.server_info.clock_hz else 0
         number, t_s = frame.frame_number, float(frame.timestamp_s)
@@ -492,7 +495,7 @@ class NatNetSession:
                 k = min(n, len(ms.positions))
                 pos[:k] = ms.positions[:k]
                 if np.isinf(pos).any():
-                    raise nn.MalformedPacket(f"frame {number}: infinite position in marker set {ms.name!r}")
+                    raise nm.MalformedPacket(f"frame {number}: infinite position in marker set {ms.name!r}")
                 out.append(NatNetFrame(number, t_s, recv_s, pos, lay.name, frame, clock))
         return out
 
@@ -507,9 +510,9 @@ def _multicast_group(text: str) -> str:
     return addr
 
 
-def _version(text: str) -> nn.Version:
-    version = nn.Version.parse(text)
-    if version < nn.MIN_VERSION:
+def _version(text: str) -> nm.Version:
+    version = nm.Version.parse(text)
+    if version < nm.MIN_VERSION:
         raise ValueError(f"NatNet {version} is older than the 3.0 this driver reads")
     return version
 
@@ -543,7 +546,7 @@ class NatNetDriver(LiveDriver):
         multicast: str = MULTICAST_GROUP,
         interface: str = "0.0.0.0",
         mode: str = "multicast",
-        version: nn.Version | str | None = None,
+        version: nm.Version | str | None = None,
         rejoin_s: float = 60.0,
         watchdog_ms: float = 1000.0,
         queue: int = 256,
@@ -642,19 +645,19 @@ class NatNetDriver(LiveDriver):
 
     def _connect(self) -> None:
         """Say hello, then ask for the frame rate and the model definitions."""
-        self._send(nn.encode_connect("livelaban", self.session.fixed_version or nn.LATEST_VERSION))
-        self._send(nn.encode_request("FrameRate"))
+        self._send(ne.encode_connect("livelaban", self.session.fixed_version or nm.LATEST_VERSION))
+        self._send(ne.encode_request("FrameRate"))
         self.session.sent_request("FrameRate")
         self._request_definitions(time.monotonic())
 
     def _request_definitions(self, now: float) -> None:
-        self._send(nn.encode_request_model_definitions())
+        self._send(ne.encode_request_model_definitions())
         self._next_defs = now + 0.5
 
     def _close_source(self) -> None:
         if self._cmd is not None and self.mode == "unicast":
             try:  # tell Motive to stop streaming to this socket
-                self._cmd.sendto(nn.encode(nn.MessageId.DISCONNECT), (self.server, self.command_port))
+                self._cmd.sendto(ne.encode(nm.MessageId.DISCONNECT), (self.server, self.command_port))
             except OSError:
                 pass
         close_sockets(self._cmd, self._data)
@@ -705,7 +708,7 @@ class NatNetDriver(LiveDriver):
 
     def _tick(self, now_s: float) -> None:
         if self.mode == "unicast" and now_s >= self._next_keepalive:
-            self._send(nn.encode_keep_alive())
+            self._send(ne.encode_keep_alive())
             self._next_keepalive = now_s + self.keepalive_s
         if self.mode == "multicast" and self.rejoin_s > 0 and now_s >= self._next_rejoin and self._data:
             self._join(drop_first=True)

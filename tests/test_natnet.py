@@ -13,7 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from livelaban.drivers import natnet_protocol as nn
+from livelaban.drivers import natnet_decode as nd
+from livelaban.drivers import natnet_encode as ne
+from livelaban.drivers import natnet_layout as nl
+from livelaban.drivers import natnet_messages as nm
 from livelaban.drivers.base import open_driver
 from livelaban.drivers.natnet import NatNetSession
 
@@ -23,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from drivertools import read_frames, wait_until  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "natnet" / "test_data"
-V3 = nn.Version(3, 0)
+V3 = nm.Version(3, 0)
 
 
 def _need_data() -> Path:
@@ -119,13 +122,13 @@ def _f2(x: float) -> str:
     return "-0.00" if text == "0.00" and np.signbit(x) else text
 
 
-def _as_printed(frame: nn.FrameOfData, clock_hz: int) -> dict:
+def _as_printed(frame: nm.FrameOfData, clock_hz: int) -> dict:
     """What SampleClient would print for this frame, field by field."""
     lm = frame.labeled_markers
     rb = frame.rigid_bodies
     return {
         "Timestamp": _f2(frame.timestamp_s),
-        "Timecode": nn.timecode_string(frame.timecode, frame.timecode_subframe),
+        "Timecode": nm.timecode_string(frame.timecode, frame.timecode_subframe),
         "Software": _f2((frame.stamp_transmit - frame.stamp_data_received) * 1000.0 / clock_hz),
         "System": _f2((frame.stamp_transmit - frame.stamp_mid_exposure) * 1000.0 / clock_hz),
         "counts": {
@@ -140,7 +143,7 @@ def _as_printed(frame: nn.FrameOfData, clock_hz: int) -> dict:
         ],
         "labeled": [
             (str(lm.model_ids[i]), str(lm.marker_ids[i]), *(str(int(bool(lm.params[i] & bit)))
-             for bit in (nn.OCCLUDED, nn.PC_SOLVED, nn.MODEL_SOLVED)),
+             for bit in (nm.OCCLUDED, nm.PC_SOLVED, nm.MODEL_SOLVED)),
              _f2(lm.sizes[i]), *(_f2(v) for v in lm.positions[i]))
             for i in range(len(lm))
         ],
@@ -153,7 +156,7 @@ def _as_printed(frame: nn.FrameOfData, clock_hz: int) -> dict:
 def test_every_packet_decodes():
     kinds = {}
     for path in sorted(_need_data().glob("*.bin")):
-        msg = nn.decode(path.read_bytes(), V3)
+        msg = nd.decode(path.read_bytes(), V3)
         kinds[path.name] = type(msg).__name__
     assert kinds == {
         "connect_packet_v3.bin": "Hello", "discovery_packet_v3.bin": "Hello",
@@ -165,33 +168,33 @@ def test_every_packet_decodes():
 
 
 def test_server_info_packet(printed):
-    info = nn.decode(_packet("serverinfo_packet_v3.bin"))
+    info = nd.decode(_packet("serverinfo_packet_v3.bin"))
     # SampleClient: "Application: Motive (ver. 2.1.0.0)", "NatNet Version: 3.0.0.0"
     assert (info.app_name, str(info.app_version), str(info.natnet_version)) == ("Motive", "2.1.0.0", "3.0.0.0")
     assert info.clock_hz == 3312787
     assert (info.data_port, info.multicast, info.multicast_address) == (1511, True, "239.255.42.99")
-    assert nn.decode(nn.encode_server_info(info)) == info
+    assert nd.decode(ne.encode_server_info(info)) == info
 
 
 def test_connect_discovery_echo_packets():
     for name, mid in (("connect_packet_v3.bin", 0), ("discovery_packet_v3.bin", 14)):
         raw = _packet(name)
-        hello = nn.decode(raw)
-        assert (hello.message_id, hello.name, hello.natnet_version) == (mid, "NatNetLib", nn.Version(3))
-        assert nn.encode_hello(hello) == raw
-    req = nn.decode(_packet("echorequest_packet_v3.bin"))
-    resp = nn.decode(_packet("echoresponse_packet_v3.bin"))
+        hello = nd.decode(raw)
+        assert (hello.message_id, hello.name, hello.natnet_version) == (mid, "NatNetLib", nm.Version(3))
+        assert ne.encode_hello(hello) == raw
+    req = nd.decode(_packet("echorequest_packet_v3.bin"))
+    resp = nd.decode(_packet("echoresponse_packet_v3.bin"))
     assert req.client_ticks == resp.client_ticks == 278554190
     assert resp.server_ticks == 1416498545924
-    assert nn.encode_echo_request(req.client_ticks) == _packet("echorequest_packet_v3.bin")
-    assert _packet("requestmodeldef_packet_v3.bin") == nn.encode_request_model_definitions()
+    assert ne.encode_echo_request(req.client_ticks) == _packet("echorequest_packet_v3.bin")
+    assert _packet("requestmodeldef_packet_v3.bin") == ne.encode_request_model_definitions()
 
 
 def test_model_definitions_packet_matches_sample_client(printed):
     _, defs = printed
     raw = _packet("modeldef_packet_v3.bin")
-    md = nn.decode(raw, V3)
-    assert nn.encode_model_definitions(md, V3) == raw  # byte for byte
+    md = nd.decode(raw, V3)
+    assert ne.encode_model_definitions(md, V3) == raw  # byte for byte
     (rb,) = md.rigid_bodies
     (want,) = defs["rigid"]
     assert (rb.name, str(rb.id), str(rb.parent_id)) == (want["Name"], want["ID"], want["Parent ID"])
@@ -202,15 +205,15 @@ def test_model_definitions_packet_matches_sample_client(printed):
 
 def test_frame_packet_matches_sample_client(printed):
     frames, _ = printed
-    clock = nn.decode(_packet("serverinfo_packet_v3.bin")).clock_hz
+    clock = nd.decode(_packet("serverinfo_packet_v3.bin")).clock_hz
     raw = _packet("mocapframe_packet_v3.bin")
-    frame = nn.decode(raw, V3)
+    frame = nd.decode(raw, V3)
     assert frame.frame_number == 162734
     assert _as_printed(frame, clock) == {k: v for k, v in frames[162734].items()}
     assert frame.timestamp_s == pytest.approx(1356.1166666, abs=1e-6)
     assert (frame.stamp_mid_exposure, frame.stamp_data_received, frame.stamp_transmit) == (
         1416497730518, 1416497745808, 1416497748722)
-    assert nn.encode_frame(frame, V3) == raw  # byte for byte, end tag included
+    assert ne.encode_frame(frame, V3) == raw  # byte for byte, end tag included
 
 
 def test_capture_frames_match_sample_client_one_by_one(capture, printed):
@@ -219,9 +222,9 @@ def test_capture_frames_match_sample_client_one_by_one(capture, printed):
     decoded = {}
     for d in capture.datagrams:
         if d.src[1] == 1510 and d.payload[:2] == b"\x01\x00":
-            clock = nn.decode(d.payload).clock_hz
+            clock = nd.decode(d.payload).clock_hz
         if d.dst[1] == 1511:
-            f = nn.decode(d.payload, V3)
+            f = nd.decode(d.payload, V3)
             decoded[f.frame_number] = f
     assert clock == 3312787
     assert len(decoded) == 518 and sorted(decoded) == list(range(162734, 162734 + 518))
@@ -234,7 +237,7 @@ def test_capture_frames_match_sample_client_one_by_one(capture, printed):
 
 
 def test_occluded_marker_flag():
-    frame = nn.decode(_packet("mocapframe_packet_occluded_v3.bin"), V3)
+    frame = nd.decode(_packet("mocapframe_packet_occluded_v3.bin"), V3)
     lm = frame.labeled_markers
     assert frame.frame_number == 269007
     assert [m.name for m in frame.marker_sets] == ["FakeTree", "all"]
@@ -247,55 +250,55 @@ def test_frames_reencode_as_4x_and_decode_back(capture):
     """4.0 adds the precision stamp, 4.1 the byte sizes; the real 3.0 frames survive both layouts."""
     raws = [d.payload for d in capture.to_port(1511)][:50] + [_packet("mocapframe_packet_occluded_v3.bin")]
     for raw in raws:
-        frame = nn.decode(raw, V3)
-        for version in (nn.Version(4, 0), nn.Version(4, 1)):
-            packet = nn.encode_frame(frame, version)
-            assert nn.detect_frame_version(packet) == version
-            back = nn.decode(packet, version)
-            assert nn.encode_frame(back, V3) == raw
-        assert nn.detect_frame_version(raw) == V3
+        frame = nd.decode(raw, V3)
+        for version in (nm.Version(4, 0), nm.Version(4, 1)):
+            packet = ne.encode_frame(frame, version)
+            assert nd.detect_frame_version(packet) == version
+            back = nd.decode(packet, version)
+            assert ne.encode_frame(back, V3) == raw
+        assert nd.detect_frame_version(raw) == V3
 
 
 def test_4_1_byte_sizes_skip_what_a_newer_version_appends():
     """A section grown by an unknown future field is stepped over by its byte size; records may widen."""
-    frame = nn.decode(_packet("mocapframe_packet_v3.bin"), V3)
-    packet = bytearray(nn.encode_frame(frame, nn.Version(4, 1)))
+    frame = nd.decode(_packet("mocapframe_packet_v3.bin"), V3)
+    packet = bytearray(ne.encode_frame(frame, nm.Version(4, 1)))
     # Rebuild by hand: widen every labeled marker record from 26 to 30 bytes, as a newer server might.
     lm = frame.labeled_markers.records
     head = packet.index(b"\x06\x00\x00\x00" + (26 * 6).to_bytes(4, "little"))
     wide = b"".join(bytes(r) + b"\xaa\xbb\xcc\xdd" for r in np.asarray(lm).copy())
     new = packet[:head] + b"\x06\x00\x00\x00" + len(wide).to_bytes(4, "little") + wide + packet[head + 8 + 156:]
     new[2:4] = (len(new) - 4).to_bytes(2, "little")
-    back = nn.decode(bytes(new), nn.Version(4, 1))
+    back = nd.decode(bytes(new), nm.Version(4, 1))
     np.testing.assert_array_equal(back.labeled_markers.positions, frame.labeled_markers.positions)
     np.testing.assert_array_equal(back.labeled_markers.residuals, frame.labeled_markers.residuals)
     assert back.timestamp_s == frame.timestamp_s and back.stamp_transmit == frame.stamp_transmit
 
 
 def test_4_1_unknown_description_type_is_skipped():
-    md = nn.decode(_packet("modeldef_packet_v3.bin"), V3)
+    md = nd.decode(_packet("modeldef_packet_v3.bin"), V3)
 
-    def with_unknown(version: nn.Version, sized: bool) -> bytes:
-        payload = bytearray(nn.encode_model_definitions(md, version)[4:])
+    def with_unknown(version: nm.Version, sized: bool) -> bytes:
+        payload = bytearray(ne.encode_model_definitions(md, version)[4:])
         payload[0:4] = (len(md.descriptions) + 1).to_bytes(4, "little")
         payload += (42).to_bytes(4, "little") + ((7).to_bytes(4, "little") if sized else b"") + b"future!"
-        return nn.encode(nn.MessageId.MODELDEF, bytes(payload))
+        return ne.encode(nm.MessageId.MODELDEF, bytes(payload))
 
-    back = nn.decode(with_unknown(nn.Version(4, 1), True), nn.Version(4, 1))
+    back = nd.decode(with_unknown(nm.Version(4, 1), True), nm.Version(4, 1))
     assert [type(d).__name__ for d in back.descriptions] == [
         "RigidBodyDescription", "MarkerSetDescription", "MarkerSetDescription", "UnknownDescription"]
-    assert back.descriptions[-1] == nn.UnknownDescription(42, 7)
+    assert back.descriptions[-1] == nm.UnknownDescription(42, 7)
     assert [d.name for d in back.marker_sets] == ["RaceQuad", "all"]
-    with pytest.raises(nn.MalformedPacket, match="unknown description type 42"):  # 3.x: no size to skip by
-        nn.decode(with_unknown(V3, False), V3)
+    with pytest.raises(nm.MalformedPacket, match="unknown description type 42"):  # 3.x: no size to skip by
+        nd.decode(with_unknown(V3, False), V3)
 
 
 @pytest.mark.parametrize("name", ["mocapframe_packet_v3.bin", "modeldef_packet_v3.bin", "serverinfo_packet_v3.bin"])
 def test_every_truncation_raises_malformed(name):
     raw = _packet(name)
     for n in range(len(raw)):
-        with pytest.raises(nn.MalformedPacket):  # the header's size no longer matches the datagram
-            nn.decode(raw[:n], V3)
+        with pytest.raises(nm.MalformedPacket):  # the header's size no longer matches the datagram
+            nd.decode(raw[:n], V3)
 
 
 def test_truncated_payloads_with_consistent_header_raise():
@@ -304,19 +307,19 @@ def test_truncated_payloads_with_consistent_header_raise():
     for n in range(4, len(raw) - 4):
         fixed = bytearray(raw[:n])
         fixed[2:4] = (n - 4).to_bytes(2, "little")
-        with pytest.raises(nn.MalformedPacket):
-            nn.decode(bytes(fixed), V3)
+        with pytest.raises(nm.MalformedPacket):
+            nd.decode(bytes(fixed), V3)
 
 
 def test_bad_versions_and_ids():
-    with pytest.raises(nn.UnsupportedVersion, match="2.9"):
-        nn.decode(_packet("mocapframe_packet_v3.bin"), nn.Version(2, 9))
-    with pytest.raises(nn.MalformedPacket, match="unknown message id 77"):
-        nn.decode(nn.encode(77, b"xx"))
-    assert nn.Version.parse("4.1") == (4, 1, 0, 0) and str(nn.Version.parse("3.0.0.0")) == "3.0.0.0"
+    with pytest.raises(nm.UnsupportedVersion, match="2.9"):
+        nd.decode(_packet("mocapframe_packet_v3.bin"), nm.Version(2, 9))
+    with pytest.raises(nm.MalformedPacket, match="unknown message id 77"):
+        nd.decode(ne.encode(77, b"xx"))
+    assert nm.Version.parse("4.1") == (4, 1, 0, 0) and str(nm.Version.parse("3.0.0.0")) == "3.0.0.0"
     for bad in ("", "4.x", "1.2.3.4.5", "300"):
         with pytest.raises(ValueError):
-            nn.Version.parse(bad)
+            nm.Version.parse(bad)
 
 
 # ------------------------------------------------------------------------------------ the session (no I/O)
@@ -345,7 +348,7 @@ def test_session_names_performers_from_the_definitions(capture):
     assert session.streams["RaceQuad"].marker_names == ("Marker1", "Marker2", "Marker3", "Marker4", "Marker5")
     assert [f.index for f in out] == list(range(162734, 162734 + 518))
     assert [f.recv_s for f in out[:6]] == [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]  # held frames keep their times
-    first = nn.decode(_capture_frames(capture)[0], V3)
+    first = nd.decode(_capture_frames(capture)[0], V3)
     np.testing.assert_array_equal(out[0].positions, first.labeled_markers.positions[:5])
     assert out[0].t_s == first.timestamp_s and out[0].data.stamp_transmit == first.stamp_transmit
     assert out[0].software_latency_s * 1000 == pytest.approx(0.8796, abs=1e-4)  # SampleClient: 0.88 ms
@@ -358,7 +361,7 @@ def test_session_occluded_marker_is_nan_with_fallback_names():
     (frame,) = session.feed(raw, 1.0)
     assert frame.performer == "model7"
     assert session.streams["model7"].marker_names == tuple(f"model7_{i}" for i in range(1, 6))
-    lm = nn.decode(raw, V3).labeled_markers
+    lm = nd.decode(raw, V3).labeled_markers
     assert np.isnan(frame.positions[0]).all()  # marker 1: not in the frame at all
     assert np.isnan(frame.positions[1]).all()  # marker 2: flagged occluded
     np.testing.assert_array_equal(frame.positions[2:], lm.positions[1:])
@@ -367,10 +370,10 @@ def test_session_occluded_marker_is_nan_with_fallback_names():
 def test_session_occluded_marker_is_nan_with_definitions():
     raw = _packet("mocapframe_packet_occluded_v3.bin")
     names = ("Trunk", "Branch", "Leaf", "Root", "Top")
-    defs = nn.ModelDefinitions((nn.MarkerSetDescription("FakeTree", names), nn.MarkerSetDescription("all", names),
-                                nn.RigidBodyDescription("FakeTree", 7, -1, (0.0, 0.0, 0.0))))
+    defs = nm.ModelDefinitions((nm.MarkerSetDescription("FakeTree", names), nm.MarkerSetDescription("all", names),
+                                nm.RigidBodyDescription("FakeTree", 7, -1, (0.0, 0.0, 0.0))))
     session = NatNetSession(names_wait_s=5.0)
-    assert session.feed(nn.encode_model_definitions(defs, V3), 0.0) == []
+    assert session.feed(ne.encode_model_definitions(defs, V3), 0.0) == []
     (frame,) = session.feed(raw, 1.0)
     assert frame.performer == "FakeTree" and session.streams["FakeTree"].marker_names == names
     assert np.isnan(frame.positions[:2]).all() and not np.isnan(frame.positions[2:]).any()
@@ -408,12 +411,12 @@ def test_session_a_bad_held_frame_costs_only_itself(release):
     """A held frame found malformed when released (an infinite position) is counted; the frames held with it
     still come out, and neither expire() raises nor is the definitions packet that released them counted."""
     raw = _packet("mocapframe_packet_v3.bin")
-    frame = nn.decode(raw, V3)
+    frame = nd.decode(raw, V3)
     lm = np.asarray(frame.labeled_markers.records).copy()
     lm["pos"][0] = np.inf
-    bad = nn.encode_frame(nn.FrameOfData(**{**frame.__dict__, "labeled_markers": nn.Markers(lm),
+    bad = ne.encode_frame(nm.FrameOfData(**{**frame.__dict__, "labeled_markers": nm.Markers(lm),
                                             "frame_number": frame.frame_number + 1}), V3)
-    after = nn.encode_frame(nn.FrameOfData(**{**frame.__dict__, "frame_number": frame.frame_number + 2}), V3)
+    after = ne.encode_frame(nm.FrameOfData(**{**frame.__dict__, "frame_number": frame.frame_number + 2}), V3)
     session = NatNetSession(names_wait_s=1.0)
     assert session.feed(raw, 0.0) == [] and session.feed(bad, 0.1) == [] and session.feed(after, 0.2) == []
     if release == "names wait runs out":
@@ -478,13 +481,13 @@ class MotivePeer:
                 continue
             mid = int.from_bytes(packet[:2], "little")
             self.received.append(mid)
-            if mid == nn.MessageId.CONNECT:
+            if mid == nm.MessageId.CONNECT:
                 if addr not in self.clients:
                     self.clients.append(addr)
                 sock.sendto(self.server_info, addr)
-            elif mid == nn.MessageId.REQUEST_MODELDEF:
+            elif mid == nm.MessageId.REQUEST_MODELDEF:
                 sock.sendto(self.definitions, addr)
-            elif mid == nn.MessageId.REQUEST and packet[4:] in self.replies:
+            elif mid == nm.MessageId.REQUEST and packet[4:] in self.replies:
                 sock.sendto(self.replies[packet[4:]], addr)
 
     def wait_client(self, timeout_s: float = 3.0) -> tuple[str, int]:
@@ -543,13 +546,13 @@ def test_capture_replayed_over_loopback_yields_every_frame_in_order(peer, captur
         assert drv.counters["dropped"] == drv.counters["malformed"] == drv.counters["overflow"] == 0
         assert drv.session.version == V3
         # every frame carries the sender's numbers and stamps, and the receive time of this machine
-        truth = [nn.decode(p, V3) for p in _capture_frames(capture)]
+        truth = [nd.decode(p, V3) for p in _capture_frames(capture)]
         for f, t in zip(frames, truth):
             np.testing.assert_array_equal(f.positions, t.labeled_markers.positions[:5])
             assert f.t_s == t.timestamp_s and f.data.stamp_mid_exposure == t.stamp_mid_exposure
         recv = np.array([f.recv_s for f in frames])
         assert np.all(np.diff(recv) >= 0) and recv[0] >= t_send
-        assert nn.MessageId.CONNECT in peer.received and nn.MessageId.REQUEST_MODELDEF in peer.received
+        assert nm.MessageId.CONNECT in peer.received and nm.MessageId.REQUEST_MODELDEF in peer.received
 
 
 def test_fault_peer_restarts_and_frames_resume(peer, capture):
@@ -649,9 +652,9 @@ def test_unicast_keep_alives_and_definitions_requested(peer):
     with open_driver(_unicast(peer, keepalive_s=0.05)) as drv:
         peer.wait_client()
         time.sleep(0.3)
-        assert peer.received.count(nn.MessageId.KEEP_ALIVE) >= 3
-        assert peer.received[0] == nn.MessageId.CONNECT
-        assert nn.MessageId.REQUEST_MODELDEF in peer.received
+        assert peer.received.count(nm.MessageId.KEEP_ALIVE) >= 3
+        assert peer.received[0] == nm.MessageId.CONNECT
+        assert nm.MessageId.REQUEST_MODELDEF in peer.received
         assert drv.session.definitions is not None and drv.session.rate_hz == 120.0
 
 
@@ -745,7 +748,7 @@ def test_multicast_group_on_loopback_delivers_every_frame(capture):
             frames = read_frames(drv, 518, timeout_s=5.0)
             assert [f.index for f in frames] == list(range(162734, 162734 + 518))
             assert {f.performer for f in frames} == {"RaceQuad"}  # names from the definitions, asked for by unicast
-            truth = [nn.decode(p, V3) for p in _capture_frames(capture)]
+            truth = [nd.decode(p, V3) for p in _capture_frames(capture)]
             for f, t in zip(frames, truth):
                 np.testing.assert_array_equal(f.positions, t.labeled_markers.positions[:5])
                 assert f.t_s == t.timestamp_s
@@ -815,23 +818,23 @@ _CAST = {  # performer -> (kind, model id, marker names); "Loose" names no asset
 }
 
 
-def _cast_definitions() -> nn.ModelDefinitions:
-    sets = [nn.MarkerSetDescription(name, names) for name, (_, _, names) in _CAST.items()]
+def _cast_definitions() -> nm.ModelDefinitions:
+    sets = [nm.MarkerSetDescription(name, names) for name, (_, _, names) in _CAST.items()]
     every = tuple(n for _, _, names in _CAST.values() for n in names)
-    out: list = [*sets, nn.MarkerSetDescription("all", every)]
+    out: list = [*sets, nm.MarkerSetDescription("all", every)]
     for name, (kind, ident, names) in _CAST.items():
         if kind == "rigid":
-            out.append(nn.RigidBodyDescription(name, ident, -1, (0.0, 0.0, 0.0),
+            out.append(nm.RigidBodyDescription(name, ident, -1, (0.0, 0.0, 0.0),
                                                np.arange(9, dtype=np.float32).reshape(3, 3) / 100,
                                                (0, 0, 0), tuple(f"M{k}" for k in range(1, 4))))
         elif kind == "skeleton":
-            bones = tuple(nn.RigidBodyDescription(f"{name}_bone{b}", (ident << 16) | b, b - 1, (0.0, 0.1 * b, 0.0))
+            bones = tuple(nm.RigidBodyDescription(f"{name}_bone{b}", (ident << 16) | b, b - 1, (0.0, 0.1 * b, 0.0))
                           for b in range(1, 4))
-            out.append(nn.SkeletonDescription(name, ident, bones))
-    return nn.ModelDefinitions(tuple(out))
+            out.append(nm.SkeletonDescription(name, ident, bones))
+    return nm.ModelDefinitions(tuple(out))
 
 
-def _cast_frames(n: int, bones: bool, seed: int = 11) -> tuple[list[nn.FrameOfData], list[dict]]:
+def _cast_frames(n: int, bones: bool, seed: int = 11) -> tuple[list[nm.FrameOfData], list[dict]]:
     """Frames of the cast and, per frame, each performer's expected positions (NaN where occluded or absent)."""
     rng = np.random.default_rng(seed)
     frames, truth = [], []
@@ -851,28 +854,28 @@ def _cast_frames(n: int, bones: bool, seed: int = 11) -> tuple[list[nn.FrameOfDa
                 occluded = name == "Alice" and m == 3 and k % 2 == 1
                 if occluded:
                     exp[m - 1] = np.nan  # flagged occluded: NaN whatever position is sent
-                records.append(((ident << 16) | m, pos[m - 1], 0.014, nn.HAS_MODEL | (nn.OCCLUDED if occluded else 0)))
+                records.append(((ident << 16) | m, pos[m - 1], 0.014, nm.HAS_MODEL | (nm.OCCLUDED if occluded else 0)))
             want[name] = exp
-        records.append((0, np.array([9.0, 9.0, 9.0], np.float32), 0.01, nn.UNLABELED))  # unlabeled: nobody's
+        records.append((0, np.array([9.0, 9.0, 9.0], np.float32), 0.01, nm.UNLABELED))  # unlabeled: nobody's
         # Motive's order is its own (here: a fixed shuffle of the ids), routing must not depend on it
         order = sorted(range(len(records)), key=lambda j: (records[j][0] * 2654435761) % 2**32)
-        lm = np.zeros(len(records), nn.MARKER_DTYPE)
+        lm = np.zeros(len(records), nm.MARKER_DTYPE)
         for row, j in enumerate(order):
             ident, pos, size, params = records[j]
             lm[row] = (ident, pos, size, params, 0.0002)
-        sets = [nn.MarkerSet(name, (want[name] if name == "Loose" else rng.uniform(-1, 1, (len(names), 3))
+        sets = [nm.MarkerSet(name, (want[name] if name == "Loose" else rng.uniform(-1, 1, (len(names), 3))
                                     ).astype(np.float32)) for name, (_, _, names) in _CAST.items()]
-        sets.append(nn.MarkerSet("all", np.concatenate([m.positions for m in sets])))
-        rb = np.zeros(1, nn.RIGID_BODY_DTYPE)
+        sets.append(nm.MarkerSet("all", np.concatenate([m.positions for m in sets])))
+        rb = np.zeros(1, nm.RIGID_BODY_DTYPE)
         rb[0] = (5, (0.1, 0.2, 0.3), (0.0, 0.0, 0.0, 1.0), 0.0003, 1)
         skeletons = ()
         if bones:
             skeletons = tuple(
-                nn.Skeleton(ident, nn.RigidBodies(np.array([((ident << 16) | b, (0.0, 0.1 * b, 0.0), (0, 0, 0, 1),
-                                                             0.0, 1) for b in range(1, 4)], nn.RIGID_BODY_DTYPE)))
+                nm.Skeleton(ident, nm.RigidBodies(np.array([((ident << 16) | b, (0.0, 0.1 * b, 0.0), (0, 0, 0, 1),
+                                                             0.0, 1) for b in range(1, 4)], nm.RIGID_BODY_DTYPE)))
                 for _, (kind, ident, _) in _CAST.items() if kind == "skeleton")
-        frames.append(nn.FrameOfData(
-            5000 + k, tuple(sets), np.zeros((0, 3), np.float32), nn.RigidBodies(rb), skeletons, (), nn.Markers(lm),
+        frames.append(nm.FrameOfData(
+            5000 + k, tuple(sets), np.zeros((0, 3), np.float32), nm.RigidBodies(rb), skeletons, (), nm.Markers(lm),
             (), (), 0, 0, 100.0 + k / 120.0, 10_000 + 1000 * k, 10_500 + 1000 * k, 10_700 + 1000 * k,
         ))
         truth.append(want)
@@ -884,15 +887,15 @@ def _cast_frames(n: int, bones: bool, seed: int = 11) -> tuple[list[nn.FrameOfDa
 def test_skeletons_rigid_body_and_marker_set_are_separate_performers_over_udp(peer, version, via, bones):
     """Two skeletons, a rigid body and a marker set without asset: four performers, each with the marker names
     of its marker set description, every frame's markers routed to its own performer, over the driver's sockets."""
-    v = nn.Version.parse(version)
-    peer.server_info = nn.encode_server_info(nn.ServerInfo("Motive", nn.Version(3, 1), v, 1_000_000, 1511, False,
+    v = nm.Version.parse(version)
+    peer.server_info = ne.encode_server_info(nm.ServerInfo("Motive", nm.Version(3, 1), v, 1_000_000, 1511, False,
                                                            "0.0.0.0"))
-    peer.definitions = nn.encode_model_definitions(_cast_definitions(), v)
+    peer.definitions = ne.encode_model_definitions(_cast_definitions(), v)
     frames, truth = _cast_frames(60, bones)
     with open_driver(_unicast(peer)) as drv:
         client = peer.wait_client()
         assert wait_until(lambda: drv.session.definitions is not None)
-        peer.send([nn.encode_frame(f, v) for f in frames], rate_hz=2000.0,
+        peer.send([ne.encode_frame(f, v) for f in frames], rate_hz=2000.0,
                   to=client if via == "command" else drv.data_address)
         got = read_frames(drv, 4 * 60, timeout_s=5.0)
         assert drv.session.version == v
@@ -962,7 +965,7 @@ def test_record_writes_a_live_stream_to_c3d(peer, capture, tmp_path):
     assert rec.n_frames == 120 and rec.first_frame == 162734
     assert rec.rate_hz == 120.0
     assert [n.split(":")[-1] for n in rec.marker_names] == ["Marker1", "Marker2", "Marker3", "Marker4", "Marker5"]
-    truth = nn.decode(raws[10], V3).labeled_markers.positions[:5]
+    truth = nd.decode(raws[10], V3).labeled_markers.positions[:5]
     np.testing.assert_allclose(rec.positions[10], truth, atol=1e-4)
 
 
@@ -974,15 +977,15 @@ def test_session_asks_again_for_unknown_models_and_changed_models(capture):
     assert session.definitions is not None and not session.need_definitions
     session.feed(info, 0.0)
     assert len(session.feed(raws[0], 0.0)) == 1 and not session.need_definitions
-    frame = nn.decode(raws[1], V3)
+    frame = nd.decode(raws[1], V3)
     lm = np.asarray(frame.labeled_markers.records).copy()
     lm["id"][0] = (9 << 16) | 1  # a model the definitions do not name
-    changed = nn.FrameOfData(**{**frame.__dict__, "labeled_markers": nn.Markers(lm)})
-    (f,) = session.feed(nn.encode_frame(changed, V3), 0.1)
+    changed = nm.FrameOfData(**{**frame.__dict__, "labeled_markers": nm.Markers(lm)})
+    (f,) = session.feed(ne.encode_frame(changed, V3), 0.1)
     assert np.isnan(f.positions[0]).all() and session.need_definitions
     session.need_definitions = False
-    flagged = nn.FrameOfData(**{**nn.decode(raws[2], V3).__dict__, "params": nn.MODELS_CHANGED})
-    session.feed(nn.encode_frame(flagged, V3), 0.2)
+    flagged = nm.FrameOfData(**{**nd.decode(raws[2], V3).__dict__, "params": nm.MODELS_CHANGED})
+    session.feed(ne.encode_frame(flagged, V3), 0.2)
     assert session.need_definitions
 
 
@@ -991,7 +994,7 @@ def test_unicast_disconnect_on_close(peer):
     peer.wait_client()
     drv.close()
     time.sleep(0.1)
-    assert peer.received[-1] == nn.MessageId.DISCONNECT
+    assert peer.received[-1] == nm.MessageId.DISCONNECT
 
 
 # ------------------------------------------------------- NatNet 4.1 bytes built by hand, after the SDK's client
@@ -1072,10 +1075,10 @@ def _sdk41_definitions() -> bytes:
 
 
 def test_4_1_frame_built_by_hand_after_the_sdk_client_decodes_field_by_field():
-    v41 = nn.Version(4, 1)
+    v41 = nm.Version(4, 1)
     packet = _sdk41_frame()
-    f = nn.decode(packet, v41)
-    assert nn.detect_frame_version(packet) == v41
+    f = nd.decode(packet, v41)
+    assert nd.detect_frame_version(packet) == v41
     assert f.frame_number == 777
     assert [m.name for m in f.marker_sets] == ["Wand", "all"]
     np.testing.assert_array_equal(f.marker_sets[0].positions, np.arange(9, dtype=np.float32).reshape(3, 3))
@@ -1100,29 +1103,29 @@ def test_4_1_frame_built_by_hand_after_the_sdk_client_decodes_field_by_field():
     assert plate.id == 3 and [c.tolist() for c in plate.channels] == [[1.5, 2.5], [-1.0, -2.0]]
     (device,) = f.devices  # again 7 bytes to step over after it
     assert device.id == 4 and [c.tolist() for c in device.channels] == [[3.25]]
-    assert (f.timecode, f.timecode_subframe, nn.timecode_string(f.timecode, f.timecode_subframe)) == (
+    assert (f.timecode, f.timecode_subframe, nm.timecode_string(f.timecode, f.timecode_subframe)) == (
         0x01020304, 1, "01:02:03:04.1")
     assert f.timestamp_s == 12.5
     assert (f.stamp_mid_exposure, f.stamp_data_received, f.stamp_transmit) == (1_000_000, 1_000_400, 1_000_900)
     assert (f.precision_s, f.precision_fraction) == (1_700_000_000, 123456)
     assert f.params == 1 and f.is_recording and not f.models_changed
     # the fast path reads the same bytes the same way (a frame with skeletons and assets is not learned: None)
-    assert nn.FrameLayout.learn(packet, v41) is None
+    assert nl.FrameLayout.learn(packet, v41) is None
     # and a byte size that does not match the section is an error, never a misread
     bad = bytearray(packet)
     at = packet.index(_le("iI", 1, len(_le("ii", 4, 1) + _le("if", 1, 3.25)) + 7))  # the devices' count and size
     bad[at + 4 : at + 8] = (len(packet)).to_bytes(4, "little")
-    with pytest.raises(nn.MalformedPacket, match="devices says"):
-        nn.decode(bytes(bad), v41)
+    with pytest.raises(nm.MalformedPacket, match="devices says"):
+        nd.decode(bytes(bad), v41)
 
 
 def test_4_1_definitions_built_by_hand_skip_an_unknown_type_by_its_size():
-    v41 = nn.Version(4, 1)
-    md = nn.decode(_sdk41_definitions(), v41)
+    v41 = nm.Version(4, 1)
+    md = nd.decode(_sdk41_definitions(), v41)
     assert [type(d).__name__ for d in md.descriptions] == [
         "MarkerSetDescription", "RigidBodyDescription", "SkeletonDescription", "UnknownDescription",
         "AssetDescription", "CameraDescription"]
-    assert md.descriptions[3] == nn.UnknownDescription(12, 10)
+    assert md.descriptions[3] == nm.UnknownDescription(12, 10)
     (rb,) = md.rigid_bodies
     assert (rb.name, rb.id, rb.parent_id, rb.marker_names) == ("Wand", 5, -1, ("Tip", "Mid", "Base"))
     np.testing.assert_allclose(rb.marker_offsets[2], (0.06, 0.07, 0.08), rtol=1e-6)
@@ -1133,7 +1136,7 @@ def test_4_1_definitions_built_by_hand_skip_an_unknown_type_by_its_size():
     assert [(m.name, m.id) for m in glove.markers] == [("Thumb", 1), ("Index", 2)]
     cam = md.descriptions[5]  # after the unknown one: the step by its size landed exactly
     assert cam.name == "Cam 1" and cam.position == (1.0, 2.0, 3.0) and cam.orientation == (0.0, 0.0, 0.0, 1.0)
-    guessed = nn.decode_model_definitions(_sdk41_definitions())  # no version given: the layout that fits, 4.1
+    guessed = nd.decode_model_definitions(_sdk41_definitions())  # no version given: the layout that fits, 4.1
     assert [type(d) for d in guessed.descriptions] == [type(d) for d in md.descriptions]
     assert guessed.rigid_bodies[0].marker_names == ("Tip", "Mid", "Base")
     assert guessed.rigid_bodies[0].offset_rotation is None  # read as 4.1, not as 4.2
@@ -1163,55 +1166,55 @@ def test_4_1_hand_built_stream_through_the_session():
 def test_4_0_frames_with_and_without_precision_stamp():
     """The SDK's PacketClient reads the precision stamp from 4.1, its Python sample from 4.0: both 4.0 forms read."""
     raw = _packet("mocapframe_packet_v3.bin")
-    frame = nn.decode(raw, V3)
-    v40 = nn.Version(4, 0)
-    with_stamp = nn.encode_frame(nn.FrameOfData(**{**frame.__dict__, "precision_s": 77, "precision_fraction": 5}), v40)
-    back = nn.decode(with_stamp, v40)
+    frame = nd.decode(raw, V3)
+    v40 = nm.Version(4, 0)
+    with_stamp = ne.encode_frame(nm.FrameOfData(**{**frame.__dict__, "precision_s": 77, "precision_fraction": 5}), v40)
+    back = nd.decode(with_stamp, v40)
     assert (back.precision_s, back.precision_fraction, back.params) == (77, 5, 0)
-    without = nn.decode(raw, v40)  # a 4.0 frame laid out as 3.0
+    without = nd.decode(raw, v40)  # a 4.0 frame laid out as 3.0
     assert without.precision_s == 0 and without.stamp_transmit == frame.stamp_transmit
-    assert nn.detect_frame_version(with_stamp) == v40 and nn.detect_frame_version(raw) == V3
+    assert nd.detect_frame_version(with_stamp) == v40 and nd.detect_frame_version(raw) == V3
 
 
 def test_4_2_rigid_body_rotation_and_newer_descriptions_degrade_one_by_one():
-    md = nn.decode(_packet("modeldef_packet_v3.bin"), V3)
+    md = nd.decode(_packet("modeldef_packet_v3.bin"), V3)
     rb = md.rigid_bodies[0]
-    rotated = nn.RigidBodyDescription(rb.name, rb.id, rb.parent_id, rb.offset, rb.marker_offsets, rb.marker_labels,
+    rotated = nm.RigidBodyDescription(rb.name, rb.id, rb.parent_id, rb.offset, rb.marker_offsets, rb.marker_labels,
                                       ("a", "b", "c", "d", "e"), (0.0, 0.6, 0.0, 0.8))
-    defs = nn.ModelDefinitions((rotated, *md.marker_sets))
-    v42 = nn.Version(4, 2)
-    back = nn.decode(nn.encode_model_definitions(defs, v42), v42)
+    defs = nm.ModelDefinitions((rotated, *md.marker_sets))
+    v42 = nm.Version(4, 2)
+    back = nd.decode(ne.encode_model_definitions(defs, v42), v42)
     assert back.rigid_bodies[0].offset_rotation == pytest.approx((0.0, 0.6, 0.0, 0.8))
     assert back.rigid_bodies[0].marker_names == ("a", "b", "c", "d", "e")
-    assert nn.decode_model_definitions(nn.encode_model_definitions(defs, v42)).rigid_bodies[0].marker_names[0] == "a"
+    assert nd.decode_model_definitions(ne.encode_model_definitions(defs, v42)).rigid_bodies[0].marker_names[0] == "a"
     # a future 4.3 that inserts 8 bytes into the rigid body record: that record is skipped, the names survive
-    packet = bytearray(nn.encode_model_definitions(defs, v42))
+    packet = bytearray(ne.encode_model_definitions(defs, v42))
     at = packet.index(b"RaceQuad\0") + 9 + 8 + 12 + 16
     grown = packet[:at] + b"\x01" * 8 + packet[at:]
     size_at = packet.index(b"RaceQuad\0") - 4
     grown[size_at:size_at + 4] = (int.from_bytes(packet[size_at:size_at + 4], "little") + 8).to_bytes(4, "little")
     grown[2:4] = (len(grown) - 4).to_bytes(2, "little")
-    future = nn.decode(bytes(grown), nn.Version(4, 3))
-    assert isinstance(future.descriptions[0], nn.UnknownDescription) and future.descriptions[0].type == 1
+    future = nd.decode(bytes(grown), nm.Version(4, 3))
+    assert isinstance(future.descriptions[0], nm.UnknownDescription) and future.descriptions[0].type == 1
     assert [d.name for d in future.marker_sets] == ["RaceQuad", "all"]
-    with pytest.raises(nn.MalformedPacket):  # for a version it knows, the same bytes are an error
-        nn.decode(bytes(grown), v42)
+    with pytest.raises(nm.MalformedPacket):  # for a version it knows, the same bytes are an error
+        nd.decode(bytes(grown), v42)
 
 
 def test_session_maps_active_markers_by_the_rigid_body_labels():
     """Active markers carry their active id (not model << 16 | marker): the rigid body's labels place them."""
-    frame = nn.decode(_packet("mocapframe_packet_occluded_v3.bin"), V3)
+    frame = nd.decode(_packet("mocapframe_packet_occluded_v3.bin"), V3)
     lm = np.asarray(frame.labeled_markers.records).copy()
     lm["id"] = [1002, 1003, 1004, 1005]  # the four markers of model 7, as active ids
-    lm["params"] |= nn.ACTIVE
-    active = nn.FrameOfData(**{**frame.__dict__, "labeled_markers": nn.Markers(lm)})
+    lm["params"] |= nm.ACTIVE
+    active = nm.FrameOfData(**{**frame.__dict__, "labeled_markers": nm.Markers(lm)})
     names = ("m1", "m2", "m3", "m4", "m5")
-    rb = nn.RigidBodyDescription("FakeTree", 7, -1, (0.0, 0.0, 0.0), np.zeros((5, 3), np.float32),
+    rb = nm.RigidBodyDescription("FakeTree", 7, -1, (0.0, 0.0, 0.0), np.zeros((5, 3), np.float32),
                                  (1001, 1002, 1003, 1004, 1005))
     session = NatNetSession()
-    session.feed(nn.encode_model_definitions(nn.ModelDefinitions((rb, nn.MarkerSetDescription("FakeTree", names))),
+    session.feed(ne.encode_model_definitions(nm.ModelDefinitions((rb, nm.MarkerSetDescription("FakeTree", names))),
                                              V3), 0.0)
-    (f,) = session.feed(nn.encode_frame(active, V3), 0.1)
+    (f,) = session.feed(ne.encode_frame(active, V3), 0.1)
     assert np.isnan(f.positions[:2]).all()  # m1 absent, m2 occluded
     np.testing.assert_array_equal(f.positions[2:], frame.labeled_markers.positions[1:])
     assert session.counters["unnamed"] == 0
@@ -1220,9 +1223,9 @@ def test_session_maps_active_markers_by_the_rigid_body_labels():
 def test_doctests():
     import doctest
 
-    from livelaban.drivers import natnet, natnet_protocol
+    from livelaban.drivers import natnet, natnet_decode, natnet_layout, natnet_messages
 
-    for module, n in ((natnet_protocol, 9), (natnet, 2)):
+    for module, n in ((natnet_messages, 3), (natnet_decode, 2), (natnet_layout, 5), (natnet, 2)):
         result = doctest.testmod(module)
         assert result.failed == 0 and result.attempted == n
 
@@ -1230,12 +1233,12 @@ def test_doctests():
 def test_layouts_name_rigid_body_markers_without_a_marker_set():
     from livelaban.drivers.natnet import layouts_from
 
-    md = nn.decode(_packet("modeldef_packet_v3.bin"), V3)
-    alone = nn.ModelDefinitions((md.rigid_bodies[0], nn.SkeletonDescription("Bones", 3, ())))
+    md = nd.decode(_packet("modeldef_packet_v3.bin"), V3)
+    alone = nm.ModelDefinitions((md.rigid_bodies[0], nm.SkeletonDescription("Bones", 3, ())))
     (lay,) = layouts_from(alone).values()
     assert lay.name == "RaceQuad" and lay.asset_id == 2
     assert lay.marker_names == tuple(f"RaceQuad_{k}" for k in range(1, 6))
-    dup = nn.ModelDefinitions((nn.MarkerSetDescription("S", ("a", "b", "a")),))
+    dup = nm.ModelDefinitions((nm.MarkerSetDescription("S", ("a", "b", "a")),))
     assert layouts_from(dup)["S"].marker_names == ("a", "b", "a#2")  # StreamInfo needs unique names
 
 

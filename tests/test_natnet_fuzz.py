@@ -8,13 +8,15 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
-from livelaban.drivers import natnet_protocol as nn
+from livelaban.drivers import natnet_decode as nd
+from livelaban.drivers import natnet_encode as ne
+from livelaban.drivers import natnet_messages as nm
 from livelaban.drivers.natnet import NatNetSession, layouts_from
 
 from livelaban.errors import DriverError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "natnet" / "test_data"
-VERSIONS = tuple(nn.Version(*v) for v in ((3, 0), (3, 1), (4, 0), (4, 1), (4, 2), (4, 3)))  # 4.3: newer than known
+VERSIONS = tuple(nm.Version(*v) for v in ((3, 0), (3, 1), (4, 0), (4, 1), (4, 2), (4, 3)))  # 4.3: newer than known
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -24,10 +26,10 @@ def _real_packets() -> list[bytes]:
     packets = [p.read_bytes() for p in sorted(DATA.glob("*.bin"))]
     # the frames and definitions also in the 4.0 and 4.1 layouts, so that the sized sections get fuzzed too
     for name in ("mocapframe_packet_v3.bin", "mocapframe_packet_occluded_v3.bin"):
-        frame = nn.decode((DATA / name).read_bytes(), nn.Version(3))
-        packets += [nn.encode_frame(frame, v) for v in (nn.Version(4, 0), nn.Version(4, 1))]
-    defs = nn.decode((DATA / "modeldef_packet_v3.bin").read_bytes(), nn.Version(3))
-    packets += [nn.encode_model_definitions(defs, v) for v in (nn.Version(4, 0), nn.Version(4, 1), nn.Version(4, 2))]
+        frame = nd.decode((DATA / name).read_bytes(), nm.Version(3))
+        packets += [ne.encode_frame(frame, v) for v in (nm.Version(4, 0), nm.Version(4, 1))]
+    defs = nd.decode((DATA / "modeldef_packet_v3.bin").read_bytes(), nm.Version(3))
+    packets += [ne.encode_model_definitions(defs, v) for v in (nm.Version(4, 0), nm.Version(4, 1), nm.Version(4, 2))]
     return packets
 
 
@@ -39,10 +41,10 @@ def _decode_all_ways(packet: bytes) -> None:
     """Every public decoding entry point, every version: a message or a DriverError, nothing else."""
     for version in VERSIONS:
         try:
-            nn.decode(packet, version)
+            nd.decode(packet, version)
         except DriverError:
             pass
-    for fn in (nn.detect_frame_version, nn.decode_model_definitions):
+    for fn in (nd.detect_frame_version, nd.decode_model_definitions):
         try:
             fn(packet)
         except DriverError:
@@ -98,7 +100,7 @@ class _Expected:
     def __init__(self) -> None:
         self.fallback_models: set[int] = set()
 
-    def count(self, session: NatNetSession, frame: nn.FrameOfData) -> int:
+    def count(self, session: NatNetSession, frame: nm.FrameOfData) -> int:
         if session.definitions is not None:
             layouts = layouts_from(session.definitions)
             labeled = sum(lay.asset_id is not None for lay in layouts.values())
@@ -152,9 +154,9 @@ def test_session_every_packet_yields_its_frames_or_a_counted_skip(steps):
             continue
         mid = _message_id(packet)
         assert mid is not None  # a packet whose header does not fit its length is malformed
-        if mid == nn.MessageId.FRAME_OF_DATA:
+        if mid == nm.MessageId.FRAME_OF_DATA:
             assert delta["frames_of_data"] == 1 and delta["other"] == 0
-            frame = nn.decode(packet, session.version)
+            frame = nd.decode(packet, session.version)
             owed = expected.count(session, frame)
             event(f"frame of data owing {min(owed, 2)}+ frames, {'with' if session.definitions else 'without'} names")
             assert len(frames) == owed, f"packet {i}: {len(frames)} frames for {owed} performers"
@@ -164,7 +166,7 @@ def test_session_every_packet_yields_its_frames_or_a_counted_skip(steps):
             assert frames == [] and delta["frames_of_data"] == 0
             event(f"message {mid}")
             assert delta["other"] == (0 if mid in (1, 3, 5, 100) else 1)
-            if mid == nn.MessageId.MODELDEF:
+            if mid == nm.MessageId.MODELDEF:
                 assert session.definitions is not None
         for f in frames:
             info = session.streams[f.performer]
@@ -185,10 +187,10 @@ def test_session_with_a_names_wait_accounts_for_every_frame_of_data(steps):
     frames_real = [(DATA / n).read_bytes() for n in ("mocapframe_packet_v3.bin", "mocapframe_packet_occluded_v3.bin")]
     defs_real = [(DATA / "modeldef_packet_v3.bin").read_bytes()]
     info = (DATA / "serverinfo_packet_v3.bin").read_bytes()
-    frame = nn.decode(frames_real[0], nn.Version(3))
+    frame = nd.decode(frames_real[0], nm.Version(3))
     lm = frame.labeled_markers.records.copy()
     lm["pos"][1, 0] = np.inf
-    infinite = nn.encode_frame(nn.FrameOfData(**{**frame.__dict__, "labeled_markers": nn.Markers(lm)}), nn.Version(3))
+    infinite = ne.encode_frame(nm.FrameOfData(**{**frame.__dict__, "labeled_markers": nm.Markers(lm)}), nm.Version(3))
     session = NatNetSession(names_wait_s=1.0, max_held=3)
     out, t, infinite_fed = [], 0.0, False
     for kind, r, dt in steps:

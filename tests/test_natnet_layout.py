@@ -1,4 +1,4 @@
-"""NatNet's fast path (`natnet_protocol.FrameLayout`, the session's kept placement) gives, bit for bit, what the
+"""NatNet's fast path (`natnet_layout.FrameLayout`, the session's kept placement) gives, bit for bit, what the
 general decoder and conversion give: on the real captured packets and on generated streams whose layouts,
 ids, occlusions and sizes change, with truncated and corrupted packets among them."""
 
@@ -11,11 +11,14 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from livelaban.drivers import natnet_protocol as nn
+from livelaban.drivers import natnet_decode as nd
+from livelaban.drivers import natnet_encode as ne
+from livelaban.drivers import natnet_layout as nl
+from livelaban.drivers import natnet_messages as nm
 from livelaban.drivers.natnet import NatNetSession
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "natnet" / "test_data"
-V3, V40, V41 = nn.Version(3), nn.Version(4, 0), nn.Version(4, 1)
+V3, V40, V41 = nm.Version(3), nm.Version(4, 0), nm.Version(4, 1)
 
 
 def _same(a, b, where: str = "frame") -> None:
@@ -80,15 +83,15 @@ def test_layout_decodes_every_captured_frame_as_the_decoder(capture_frames):
     _, _, frames = capture_frames
     occluded = (DATA / "mocapframe_packet_occluded_v3.bin").read_bytes()
     for version in (V3, V40, V41):
-        packets = [nn.encode_frame(nn.decode_frame(p, V3), version) for p in frames + [occluded]]
+        packets = [ne.encode_frame(nd.decode_frame(p, V3), version) for p in frames + [occluded]]
         if version == V3:
             assert packets[:-1] == frames  # the capture re-encodes to itself
-        layout = nn.FrameLayout.learn(packets[0], version)
+        layout = nl.FrameLayout.learn(packets[0], version)
         assert layout is not None
         hits = 0
         for p in packets:
-            general = nn.decode_frame(p, version)
-            _same(nn.FrameLayout.learn(p, version).decode(p), general)
+            general = nd.decode_frame(p, version)
+            _same(nl.FrameLayout.learn(p, version).decode(p), general)
             fast = layout.decode(p)
             if fast is not None:
                 hits += 1
@@ -107,15 +110,15 @@ def test_session_fast_path_equals_general_on_the_capture(capture_frames):
 
 def test_layout_refuses_what_it_does_not_know(capture_frames):
     _, _, frames = capture_frames
-    frame = nn.decode_frame(frames[0], V3)
-    layout = nn.FrameLayout.learn(frames[0], V3)
+    frame = nd.decode_frame(frames[0], V3)
+    layout = nl.FrameLayout.learn(frames[0], V3)
     bone = frame.rigid_bodies
-    with_skeleton = dataclasses.replace(frame, skeletons=(nn.Skeleton(7, bone),))
-    assert nn.FrameLayout.learn(nn.encode_frame(with_skeleton, V3), V3) is None
-    assert nn.FrameLayout.learn(frames[0][:-3], V3) is None  # truncated: not a frame
+    with_skeleton = dataclasses.replace(frame, skeletons=(nm.Skeleton(7, bone),))
+    assert nl.FrameLayout.learn(ne.encode_frame(with_skeleton, V3), V3) is None
+    assert nl.FrameLayout.learn(frames[0][:-3], V3) is None  # truncated: not a frame
     assert layout.decode(frames[0][:-1] + b"\x00") is not None  # the end tag is not structure
-    more = dataclasses.replace(frame, labeled_markers=nn.Markers(np.concatenate([frame.labeled_markers.records] * 2)))
-    assert layout.decode(nn.encode_frame(more, V3)) is None  # other length
+    more = dataclasses.replace(frame, labeled_markers=nm.Markers(np.concatenate([frame.labeled_markers.records] * 2)))
+    assert layout.decode(ne.encode_frame(more, V3)) is None  # other length
     bad = bytearray(frames[0])
     bad[8] += 1  # the marker set count
     assert layout.decode(bytes(bad)) is None
@@ -127,22 +130,22 @@ def test_layout_refuses_what_it_does_not_know(capture_frames):
 # ---------------------------------------------------------------------------------------- generated frames
 
 
-def _frame(number: int, ids: list[int], occluded: list[bool], n_sets: int, n_bodies: int, rng) -> nn.FrameOfData:
-    lm = np.zeros(len(ids), nn.MARKER_DTYPE)
+def _frame(number: int, ids: list[int], occluded: list[bool], n_sets: int, n_bodies: int, rng) -> nm.FrameOfData:
+    lm = np.zeros(len(ids), nm.MARKER_DTYPE)
     lm["id"] = ids
     lm["pos"] = rng.normal(0.0, 1.0, (len(ids), 3))
-    lm["params"] = [nn.OCCLUDED | nn.HAS_MODEL if o else nn.HAS_MODEL for o in occluded]
-    rb = np.zeros(n_bodies, nn.RIGID_BODY_DTYPE)
+    lm["params"] = [nm.OCCLUDED | nm.HAS_MODEL if o else nm.HAS_MODEL for o in occluded]
+    rb = np.zeros(n_bodies, nm.RIGID_BODY_DTYPE)
     rb["id"] = np.arange(1, n_bodies + 1)
-    sets = tuple(nn.MarkerSet(name, rng.normal(0.0, 1.0, (k, 3)).astype(np.float32))
+    sets = tuple(nm.MarkerSet(name, rng.normal(0.0, 1.0, (k, 3)).astype(np.float32))
                  for name, k in (("Body", 3), ("Loose", 2), ("all", 5))[:n_sets])
-    return nn.FrameOfData(number, sets, np.zeros((0, 3), np.float32), nn.RigidBodies(rb), (), (), nn.Markers(lm),
+    return nm.FrameOfData(number, sets, np.zeros((0, 3), np.float32), nm.RigidBodies(rb), (), (), nm.Markers(lm),
                           (), (), 0, 0, number / 360.0, number, number + 1, number + 2)
 
 
-DEFS = nn.ModelDefinitions((
-    nn.MarkerSetDescription("Body", ("a", "b", "c")), nn.MarkerSetDescription("Loose", ("p", "q")),
-    nn.RigidBodyDescription("Body", 1, -1, (0.0, 0.0, 0.0), np.zeros((3, 3), np.float32), (0, 0, 0x0A0B)),
+DEFS = nm.ModelDefinitions((
+    nm.MarkerSetDescription("Body", ("a", "b", "c")), nm.MarkerSetDescription("Loose", ("p", "q")),
+    nm.RigidBodyDescription("Body", 1, -1, (0.0, 0.0, 0.0), np.zeros((3, 3), np.float32), (0, 0, 0x0A0B)),
 ))
 # labeled marker ids: Body's markers 1..3 (and 4: beyond its rows), the active id 0x0A0B, an unlabeled
 # marker (model 0) and a model the definitions do not name (9)
@@ -169,7 +172,7 @@ def _streams(draw):
         for _ in range(times):
             number += 1
             frame = _frame(number, ids, occluded, n_sets, n_bodies, rng)
-            packet = nn.encode_frame(frame, version)
+            packet = ne.encode_frame(frame, version)
             packets.append(packet)
         if damage == "truncate":
             packets.append(packet[: where % len(packet)])
@@ -181,8 +184,8 @@ def _streams(draw):
             lm = frame.labeled_markers.records.copy()
             lm["pos"][where % len(ids), where % 3] = np.inf if where % 2 else -np.inf
             number += 1
-            packets.append(nn.encode_frame(dataclasses.replace(frame, frame_number=number,
-                                                               labeled_markers=nn.Markers(lm)), version))
+            packets.append(ne.encode_frame(dataclasses.replace(frame, frame_number=number,
+                                                               labeled_markers=nm.Markers(lm)), version))
         elif damage == "repeat":
             packets.append(packet)
         elif damage == "back":
@@ -195,7 +198,7 @@ def _streams(draw):
 @given(_streams())
 def test_session_fast_path_equals_general_on_generated_streams(stream):
     version, packets, defs_at = stream
-    defs = nn.encode_model_definitions(DEFS, version)
+    defs = ne.encode_model_definitions(DEFS, version)
     seq = [(p, k / 360.0) for k, p in enumerate(packets)]
     seq.insert(defs_at, (defs, defs_at / 360.0))
     _feed_both(seq, version=version, names_wait_s=0.5 / 360.0)
@@ -204,9 +207,9 @@ def test_session_fast_path_equals_general_on_generated_streams(stream):
 def test_generated_stream_takes_the_fast_path():
     rng = np.random.default_rng(1)
     ids = [(1 << 16) | 1, (1 << 16) | 2, 0x0A0B, 5]
-    packets = [(nn.encode_frame(_frame(n, ids, [False, True, False, False], 2, 1, rng), V41), n / 360.0)
+    packets = [(ne.encode_frame(_frame(n, ids, [False, True, False, False], 2, 1, rng), V41), n / 360.0)
                for n in range(1, 20)]
-    packets.insert(0, (nn.encode_model_definitions(DEFS, V41), 0.0))
+    packets.insert(0, (ne.encode_model_definitions(DEFS, V41), 0.0))
     fast, _ = _feed_both(packets, version=V41)
     assert fast._gather is not None and fast._decoded_by is not None
     assert fast.counters["unnamed"] == 0 and fast.counters["frames_of_data"] == 19
@@ -220,10 +223,10 @@ def test_kept_placement_survives_a_frame_of_another_length(first):
     end of the packet it was made for (IndexError from a shorter packet, other bytes of a longer one)."""
     if not DATA.is_dir():
         pytest.skip(f"real NatNet traffic not found at {DATA}")
-    frame = nn.decode((DATA / "mocapframe_packet_occluded_v3.bin").read_bytes(), V3)
+    frame = nd.decode((DATA / "mocapframe_packet_occluded_v3.bin").read_bytes(), V3)
     tags = [True, True, True, False, False, True, False] if first == "with end tag" else \
         [False, False, False, True, True, False, True]
-    packets = [(nn.encode_frame(dataclasses.replace(frame, frame_number=frame.frame_number + k), V3, end_tag=tag),
+    packets = [(ne.encode_frame(dataclasses.replace(frame, frame_number=frame.frame_number + k), V3, end_tag=tag),
                 k / 120.0) for k, tag in enumerate(tags)]
     fast, _ = _feed_both(packets, version=V3, names_wait_s=0.0)
     assert fast._gather is not None  # the kept placement ran
