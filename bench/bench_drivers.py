@@ -24,7 +24,7 @@ Decode (CPU time of this process, the best of passes over 2000 frames, at least 
   what a libusb transfer adds.
 - osc: the markers form, one ``/livelaban/markers`` message per frame of 50 markers or a bundle of 50
   ``/livelaban/marker`` and one ``/livelaban/frame``; and a VMC avatar, a bundle ``T, Root, 55 Bone/Pos, OK``
-  per frame. "decode" is `vmc.split_packet`, "session" adds `MarkerAssembler.process` / `VmcAssembler.process`
+  per frame. "decode" is `osc_codec.split_packet`, "session" adds `MarkerAssembler.process` / `VmcAssembler.process`
   (the VMC one runs the forward kinematics of the Unity humanoid).
 
 Latency: a peer in a process of its own (as the capture system runs on its own machine) streams over loopback
@@ -74,15 +74,20 @@ from livelaban.drivers import fob_protocol as fob  # noqa: E402
 from livelaban.drivers import natnet_decode as nd  # noqa: E402
 from livelaban.drivers import natnet_encode as ne  # noqa: E402
 from livelaban.drivers import natnet_messages as nm  # noqa: E402
+from livelaban.drivers import (
+    osc_codec,  # noqa: E402
+    vmc,  # noqa: E402
+    vmc_skeleton,  # noqa: E402
+)
 from livelaban.drivers import polhemus_protocol as ph  # noqa: E402
+from livelaban.drivers import polhemus_stream as ps  # noqa: E402
 from livelaban.drivers import qtm_protocol as qp  # noqa: E402
-from livelaban.drivers import vmc  # noqa: E402
 from livelaban.drivers.base import open_driver  # noqa: E402
 from livelaban.drivers.live import LiveDriver, close_sockets  # noqa: E402
-from livelaban.drivers.natnet import NatNetSession  # noqa: E402
+from livelaban.drivers.natnet_session import NatNetSession  # noqa: E402
 from livelaban.drivers.osc_in import MarkerAssembler  # noqa: E402
-from livelaban.drivers.qtm import QtmSession  # noqa: E402
-from livelaban.drivers.serial_trackers import FobSession, PolhemusSession  # noqa: E402
+from livelaban.drivers.qtm_session import QtmSession  # noqa: E402
+from livelaban.drivers.tracker_sessions import FobSession, PolhemusSession  # noqa: E402
 
 from livelaban.capture.frame import Frame  # noqa: E402
 from livelaban.cpu_latency import CpuLatencyRequest, read_target_us  # noqa: E402
@@ -320,9 +325,9 @@ def decode_trackers(seconds: float) -> list[Row]:
     cases = [
         ("flock 4 birds", "decode", lambda: fob.FobDecoder(group=True), lambda d, b: d.feed(b), flock),
         ("flock 4 birds", "session", lambda: FobSession(birds=4), lambda s, b: s.feed(b, 0.0), flock),
-        ("liberty binary 4", "decode", lambda: ph.PolhemusDecoder(binary), lambda d, b: d.feed(b), liberty),
+        ("liberty binary 4", "decode", lambda: ps.PolhemusDecoder(binary), lambda d, b: d.feed(b), liberty),
         ("liberty binary 4", "session", lambda: PolhemusSession(stations=4), lambda s, b: s.feed(b, 0.0), liberty),
-        ("liberty ascii 4", "decode", lambda: ph.PolhemusDecoder(ascii_), lambda d, b: d.feed(b), liberty_ascii),
+        ("liberty ascii 4", "decode", lambda: ps.PolhemusDecoder(ascii_), lambda d, b: d.feed(b), liberty_ascii),
         ("liberty ascii 4", "session", lambda: PolhemusSession(stations=4, binary=False),
          lambda s, b: s.feed(b, 0.0), liberty_ascii),
     ]
@@ -507,9 +512,9 @@ def osc_markers(index: int, form: str) -> bytes:
 def osc_vmc(index: int) -> bytes:
     """Frame `index` of a VMC avatar: one bundle ``T, Root/Pos, 55 Bone/Pos, OK`` (VMC4U-style senders)."""
     rng = np.random.default_rng(index)
-    angles = rng.normal(0.0, 0.3, len(vmc.HUMAN_BONES))
+    angles = rng.normal(0.0, 0.3, len(vmc_skeleton.HUMAN_BONES))
     bones = []
-    for name, a in zip(vmc.HUMAN_BONES, angles):
+    for name, a in zip(vmc_skeleton.HUMAN_BONES, angles):
         half = 0.5 * float(a)
         bones.append(_osc("/VMC/Ext/Bone/Pos", name, 0.0, 0.1, 0.0, math.sin(half), 0.0, 0.0, math.cos(half)))
     return _bundle(_osc("/VMC/Ext/T", index / 60.0),
@@ -527,7 +532,7 @@ def decode_osc(seconds: float) -> list[Row]:
     for case, dgrams, make in cases:
         def decode(dgrams=dgrams) -> None:
             for d in dgrams:
-                vmc.split_packet(d)
+                osc_codec.split_packet(d)
 
         def feed(dgrams=dgrams, make=make) -> None:
             assembler = make()

@@ -32,9 +32,9 @@ import bench_drivers as bd  # noqa: E402  (the packets of the decode benchmark)
 from livelaban.drivers import natnet_messages as nm  # noqa: E402
 from livelaban.drivers import qtm_protocol as qp  # noqa: E402
 from livelaban.drivers import vmc  # noqa: E402
-from livelaban.drivers.natnet import NatNetSession  # noqa: E402
+from livelaban.drivers.natnet_session import NatNetSession  # noqa: E402
 from livelaban.drivers.osc_in import MarkerAssembler  # noqa: E402
-from livelaban.drivers.qtm import QtmSession  # noqa: E402
+from livelaban.drivers.qtm_session import QtmSession  # noqa: E402
 
 from livelaban.cpu_latency import CpuLatencyRequest  # noqa: E402
 

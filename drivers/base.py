@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 from urllib.parse import parse_qsl, unquote
 
 from livelaban.capture.frame import Frame, StreamInfo
-from livelaban.errors import DriverError, EndOfStream
+from livelaban.errors import ConfigError, DriverError, EndOfStream, LivelabanError
 
 ENTRY_POINT_GROUP = "livelaban.drivers"
 
@@ -29,6 +29,36 @@ class Option:
     parse: Callable[[str], Any]
     default: Any
     help: str
+
+
+def bad_setting(where: str, problem: str) -> ConfigError:
+    """The one error of every driver parameter check: a `ConfigError` saying where (a scheme, a decoder) and what.
+
+    Examples:
+        >>> raise bad_setting("polhemus", "model must be one of ('liberty', 'fastrak'), got 'x'")
+        Traceback (most recent call last):
+        ...
+        livelaban.errors.ConfigError: polhemus: model must be one of ('liberty', 'fastrak'), got 'x'
+    """
+    return ConfigError(f"{where}: {problem}")
+
+
+def optional_import(module: str, package: str, extra: str | None, purpose: str) -> Any:
+    """`importlib.import_module(module)`, imported late as drivers import their hardware or file libraries; an
+    `ImportError` becomes a `LivelabanError` naming what to install: the extra (``livelaban[EXTRA]``), else the
+    package itself (a dependency that went missing).
+
+    Examples:
+        >>> optional_import("no_such_module_here", "nosuch", "pcap", "reading captures")
+        Traceback (most recent call last):
+        ...
+        livelaban.errors.LivelabanError: reading captures needs nosuch: pip install 'livelaban[pcap]' (No module named 'no_such_module_here')
+    """
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        how = f"pip install 'livelaban[{extra}]'" if extra else f"pip install {package}"
+        raise LivelabanError(f"{purpose} needs {package}: {how} ({exc})") from exc
 
 
 # URL option parsers: text in, value out, a `ValueError` that shows the text otherwise (`Driver.parse_options`
@@ -146,7 +176,7 @@ class Driver(ABC):
 
     @classmethod
     def parse_options(cls, given: dict[str, str]) -> dict[str, Any]:
-        """Apply defaults and parse the URL's options; an unknown or malformed option raises `DriverError`."""
+        """Apply defaults and parse the URL's options; an unknown or malformed option raises `ConfigError`."""
         cls._refuse_unknown(given)
         out = {}
         for name, opt in cls.options.items():
@@ -159,14 +189,14 @@ class Driver(ABC):
     @classmethod
     def option_values(cls, given: dict[str, Any]) -> dict[str, Any]:
         """Keyword arguments of a constructor (values as `parse_options` gives them) with the defaults of the
-        options not given; an unknown name raises `DriverError`."""
+        options not given; an unknown name raises `ConfigError`."""
         cls._refuse_unknown(given)
         return {name: given.get(name, opt.default) for name, opt in cls.options.items()}
 
     @classmethod
     def check_options(cls, given: dict[str, Any]) -> dict[str, Any]:
         """Constructor arguments checked as their URL text would be: ``str(value)`` parsed, None kept as None
-        (so that a driver built directly refuses what its URL would refuse); a bad value raises `DriverError`."""
+        (so that a driver built directly refuses what its URL would refuse); a bad value raises `ConfigError`."""
         return {name: None if value is None else cls._parse_option(name, str(value), value)
                 for name, value in given.items()}
 
@@ -174,9 +204,7 @@ class Driver(ABC):
     def _refuse_unknown(cls, given: dict[str, Any]) -> None:
         unknown = sorted(set(given) - set(cls.options))
         if unknown:
-            raise DriverError(
-                f"{cls.scheme}: unknown option {unknown[0]!r}; known options: {sorted(cls.options)}"
-            )
+            raise bad_setting(cls.scheme, f"unknown option {unknown[0]!r}; known options: {sorted(cls.options)}")
 
     @classmethod
     def _parse_option(cls, name: str, text: str, given: Any = None) -> Any:
@@ -185,7 +213,7 @@ class Driver(ABC):
             return cls.options[name].parse(text)
         except (TypeError, ValueError) as exc:
             shown = text if given is None else given
-            raise DriverError(f"{cls.scheme}: option {name}={shown!r}: {exc}") from None
+            raise bad_setting(cls.scheme, f"option {name}={shown!r}: {exc}") from None
 
     @abstractmethod
     def read(self, timeout_s: float | None = None) -> Frame | None:
@@ -214,18 +242,18 @@ class Driver(ABC):
 def parse_url(url: str) -> tuple[str, str, dict[str, str]]:
     """Split ``scheme:target?k=v&...`` (or ``scheme://target?...``) into its scheme, target and options."""
     if ":" not in url:
-        raise DriverError(f"not a driver URL (no scheme): {url!r}; expected e.g. 'replay:take.c3d'")
+        raise ConfigError(f"not a driver URL (no scheme): {url!r}; expected e.g. 'replay:take.c3d'")
     scheme, rest = url.split(":", 1)
     scheme = scheme.strip().lower()
     if not scheme.isidentifier():
-        raise DriverError(f"not a driver URL (bad scheme {scheme!r}): {url!r}")
+        raise ConfigError(f"not a driver URL (bad scheme {scheme!r}): {url!r}")
     if rest.startswith("//"):
         rest = rest[2:]
     target, _, query = rest.partition("?")
     options: dict[str, str] = {}
     for key, value in parse_qsl(query, keep_blank_values=True, strict_parsing=False):
         if key in options:
-            raise DriverError(f"option {key!r} given twice in {url!r}")
+            raise ConfigError(f"option {key!r} given twice in {url!r}")
         options[key] = value
     return scheme, unquote(target), options
 
@@ -240,7 +268,7 @@ def driver_class(scheme: str) -> type[Driver]:
     """Load the class registered for `scheme`, or raise `DriverError` naming the installed schemes."""
     eps = installed_drivers()
     if scheme not in eps:
-        raise DriverError(f"unknown driver scheme {scheme!r}; installed: {sorted(eps)}")
+        raise ConfigError(f"unknown driver scheme {scheme!r}; installed: {sorted(eps)}")
     try:
         cls = eps[scheme].load()
     except ImportError as exc:

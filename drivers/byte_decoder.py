@@ -1,4 +1,4 @@
-"""What the tracker byte decoders (`fob_protocol.FobDecoder`, `polhemus_protocol.PolhemusDecoder`) share.
+"""What the tracker byte decoders (`fob_protocol.FobDecoder`, `polhemus_stream.PolhemusDecoder`) share.
 
 Bytes arrive in any split; a decoder holds the tail that does not yet make a record, and resynchronises after
 garbage. The policy: it is *trusted* while in sync; every byte it skips counts in ``garbage_bytes``; losing

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from livelaban.drivers.base import bad_setting
 from livelaban.drivers.byte_decoder import ByteDecoder
 
 from livelaban.errors import DriverError
@@ -95,7 +96,7 @@ class BirdRecord:
 
 def check_range(range_in: float) -> float:
     if range_in not in (36.0, 72.0, 144.0):
-        raise DriverError(f"fob: position range must be 36, 72 or 144 inches, got {range_in!r}")
+        raise bad_setting('fob', f"position range must be 36, 72 or 144 inches, got {range_in!r}")
     return float(range_in)
 
 
@@ -105,7 +106,7 @@ def check_range(range_in: float) -> float:
 def fbb(address: int, command: bytes) -> bytes:
     """`command` addressed to one bird over the Fast Bird Bus (``0xF0 + address`` prefix)."""
     if not 1 <= address <= 14:
-        raise DriverError(f"fob: RS-232 to FBB addressing reaches birds 1..14, got address {address!r}")
+        raise bad_setting('fob', f"RS-232 to FBB addressing reaches birds 1..14, got address {address!r}")
     return bytes([RS232_TO_FBB + address]) + command
 
 
@@ -162,7 +163,7 @@ def encode_record(
     out[0] |= PHASING
     if address is not None:
         if not 1 <= address <= MAX_ADDRESS:
-            raise DriverError(f"fob: group-mode address must be 1..{MAX_ADDRESS}, got {address!r}")
+            raise bad_setting('fob', f"group-mode address must be 1..{MAX_ADDRESS}, got {address!r}")
         out.append(address)
     return bytes(out)
 
@@ -238,7 +239,7 @@ class FobDecoder(ByteDecoder):
         addresses: tuple[int, ...] | None = None,
     ) -> None:
         if record not in FORMATS:
-            raise DriverError(f"fob: unknown record mode {record!r}; known: {sorted(FORMATS)}")
+            raise bad_setting('fob', f"unknown record mode {record!r}; known: {sorted(FORMATS)}")
         self.format = FORMATS[record]
         self.group = bool(group)
         self.range_in = check_range(float(range_in))

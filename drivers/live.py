@@ -29,7 +29,7 @@ import time
 from abc import abstractmethod
 from collections import deque
 
-from livelaban.drivers.base import Driver
+from livelaban.drivers.base import Driver, bad_setting
 
 from livelaban.capture.frame import Frame
 from livelaban.errors import DriverError, EndOfStream
@@ -51,12 +51,11 @@ class LiveDriver(Driver):
     ) -> None:
         super().__init__()
         if queue_size < 1:
-            raise DriverError(f"{self.scheme}: queue must hold at least 1 frame, got {queue_size!r}")
+            raise bad_setting(self.scheme, f"queue must hold at least 1 frame, got {queue_size!r}")
         if not watchdog_ms > 0:
-            raise DriverError(f"{self.scheme}: watchdog_ms must be > 0, got {watchdog_ms!r}")
+            raise bad_setting(self.scheme, f"watchdog_ms must be > 0, got {watchdog_ms!r}")
         if not 0 < backoff_min_s <= backoff_max_s:
-            raise DriverError(
-                f"{self.scheme}: backoff must satisfy 0 < min <= max, got {backoff_min_s!r}, {backoff_max_s!r}"
+            raise bad_setting(self.scheme, f"backoff must satisfy 0 < min <= max, got {backoff_min_s!r}, {backoff_max_s!r}"
             )
         self.queue_size, self.watchdog_ms = int(queue_size), float(watchdog_ms)
         self.backoff_min_s, self.backoff_max_s = float(backoff_min_s), float(backoff_max_s)

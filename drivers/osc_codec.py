@@ -26,6 +26,7 @@ gather, and says None for any other datagram (which then goes through `split_pac
 
 from __future__ import annotations
 
+import math
 import struct
 from datetime import datetime, timedelta
 from typing import Any
@@ -323,3 +324,40 @@ def _learn(dgram: bytes, start: int, end: int, depth: int, messages: list, float
     if i > end:
         raise ValueError("short")
     messages.append((m.address, tags, tuple(strings), first, len(floats) - first))
+
+
+# ----------------------------------------------------------------------------------------- message helpers
+
+
+def numbers(params: list, start: int, count: int) -> list[float] | None:
+    """`count` finite numbers (OSC i, f, d or h) from `params[start:]`, or None if absent or not numbers."""
+    vals = params[start:start + count]
+    if len(vals) < count:
+        return None
+    out = []
+    for v in vals:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            return None
+        f = float(v)
+        if not math.isfinite(f):
+            return None
+        out.append(f)
+    return out
+
+
+class OscAssembler:
+    """What the OSC assemblers (`VmcAssembler`, `osc_in.MarkerAssembler`) share: datagrams split into messages,
+    each counted in ``counters["packets"]``, a malformed one in ``counters["malformed"]`` with `last_error`."""
+
+    counters: dict[str, int]
+    last_error: str | None
+
+    def _messages(self, dgram: bytes) -> list[OscMessage]:
+        """The messages of one datagram; none for a malformed one (counted, its error kept)."""
+        self.counters["packets"] += 1
+        try:
+            return split_packet(dgram)
+        except MalformedPacket as exc:
+            self.counters["malformed"] += 1
+            self.last_error = str(exc)
+            return []

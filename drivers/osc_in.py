@@ -29,9 +29,10 @@ import socket
 import time
 
 import numpy as np
-from livelaban.drivers.base import Option, at_least, choice, port, positive
+from livelaban.drivers.base import Option, at_least, bad_setting, choice, port, positive
 from livelaban.drivers.live import LiveDriver, close_sockets
-from livelaban.drivers.vmc import OscAssembler, OscMessage, VmcAssembler, numbers
+from livelaban.drivers.osc_codec import OscAssembler, OscMessage, numbers
+from livelaban.drivers.vmc import VmcAssembler
 
 from livelaban.capture.frame import UP_AXES, Frame, StreamInfo
 from livelaban.errors import DriverError
@@ -86,13 +87,13 @@ class MarkerAssembler(OscAssembler):
         max_markers: int = 1024, max_performers: int = 64,
     ) -> None:
         if not isinstance(performer, str):
-            raise DriverError(f"osc: performer must be a string, got {performer!r}")
+            raise bad_setting('osc', f"performer must be a string, got {performer!r}")
         if not (math.isfinite(scale) and scale > 0):
-            raise DriverError(f"osc: scale must be finite and > 0, got {scale!r}")
+            raise bad_setting('osc', f"scale must be finite and > 0, got {scale!r}")
         if up_axis not in UP_AXES:
-            raise DriverError(f"osc: up axis must be one of {UP_AXES}, got {up_axis!r}")
+            raise bad_setting('osc', f"up axis must be one of {UP_AXES}, got {up_axis!r}")
         if max_markers < 1 or max_performers < 1:
-            raise DriverError(f"osc: limits must be >= 1, got {max_markers!r}, {max_performers!r}")
+            raise bad_setting('osc', f"limits must be >= 1, got {max_markers!r}, {max_performers!r}")
         self.performer, self.scale, self.up_axis, self.source = performer, float(scale), up_axis, source
         self.max_markers, self.max_performers = int(max_markers), int(max_performers)
         self.streams: dict[str, StreamInfo] = {}
@@ -294,7 +295,7 @@ class OscInDriver(LiveDriver):
     def __init__(self, target: str = "", **opts) -> None:
         o = self.option_values(opts)
         if o["format"] not in FORMATS:
-            raise DriverError(f"osc: format must be one of {FORMATS}, got {o['format']!r}")
+            raise bad_setting('osc', f"format must be one of {FORMATS}, got {o['format']!r}")
         super().__init__(queue_size=o["queue"], watchdog_ms=o["watchdog_ms"], thread_name="livelaban-osc")
         self.host, self.port = _address(target)
         self.format = o["format"]
@@ -302,7 +303,7 @@ class OscInDriver(LiveDriver):
         if self.format == "vmc":
             given = [k for k in ("units", "up") if o[k] is not None]
             if given:
-                raise DriverError(f"osc: {given[0]}= applies to format=markers only (VMC is metres, Y up)")
+                raise bad_setting('osc', f"{given[0]}= applies to format=markers only (VMC is metres, Y up)")
             self.session: VmcAssembler | MarkerAssembler = VmcAssembler(performer=o["performer"] or "0",
                                                                         source=source)
         else:
@@ -373,7 +374,7 @@ def _address(target: str) -> tuple[str, int]:
     try:
         number = port(allow_zero=True)(port_text) if sep else VMC_PORT
     except ValueError:
-        raise DriverError(f"osc: bad port in {target!r}; expected osc://HOST:PORT") from None
+        raise bad_setting('osc', f"bad port in {target!r}; expected osc://HOST:PORT") from None
     try:
         address = socket.gethostbyname(host)
     except OSError as exc:

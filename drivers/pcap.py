@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from struct import error as struct_error  # dpkt raises it for short headers
 
+from livelaban.drivers.base import optional_import
+
 from livelaban.errors import FormatError
 
 
@@ -70,10 +72,7 @@ def _ip_layer(datalink: int, buf: bytes):
 
 def iter_udp(path: str | Path) -> Iterator[Datagram | None]:
     """Yield each captured packet as a `Datagram`, or None for one that is not a whole IPv4 UDP datagram."""
-    try:
-        import dpkt
-    except ImportError as exc:
-        raise FormatError(f"reading captures needs dpkt (pip install dpkt): {exc}") from None
+    dpkt = optional_import("dpkt", "dpkt", "pcap", "reading captures")
     path = Path(path)
     try:
         fh = path.open("rb")

@@ -30,7 +30,7 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
-from livelaban.drivers.base import Driver, Option, non_negative, parse_bool
+from livelaban.drivers.base import Driver, Option, bad_setting, non_negative, parse_bool
 
 from livelaban.capture.frame import UP_AXES, Frame, Recording, StreamInfo
 from livelaban.errors import DriverError, EndOfStream
@@ -111,12 +111,12 @@ class ReplayDriver(Driver):
     ) -> None:
         super().__init__()
         if not speed >= 0 or math.isinf(speed):
-            raise DriverError(f"replay: speed must be a finite number >= 0, got {speed!r}")
+            raise bad_setting('replay', f"speed must be a finite number >= 0, got {speed!r}")
         if start_s is not None and end_s is not None and end_s <= start_s:
-            raise DriverError(f"replay: end_s={end_s!r} must be after start_s={start_s!r}")
+            raise bad_setting('replay', f"end_s={end_s!r} must be after start_s={start_s!r}")
         if recording is None:
             if not target:
-                raise DriverError("replay: no file given; use replay:PATH, e.g. replay:take.c3d")
+                raise bad_setting('replay', "no file given; use replay:PATH, e.g. replay:take.c3d")
             from livelaban.drivers.formats import read_recording
 
             recording = read_recording(Path(target), skeleton=skeleton, units=units)
@@ -147,7 +147,7 @@ class ReplayDriver(Driver):
         groups = split_performers(rec.marker_names, performer or DEFAULT_PERFORMER)
         if performer is not None:
             if performer not in groups:
-                raise DriverError(f"replay: no performer {performer!r} in {rec.source!r}; it has {sorted(groups)}")
+                raise bad_setting('replay', f"no performer {performer!r} in {rec.source!r}; it has {sorted(groups)}")
             groups = {performer: groups[performer]}
         self._groups: list[tuple[str, np.ndarray | None, int]] = []
         for who, idx in groups.items():
@@ -224,9 +224,9 @@ def record_stream(
         DriverError: several performers and none chosen, the chosen one never appears, or no frame arrived.
     """
     if duration_s is not None and not duration_s > 0:
-        raise DriverError(f"record: duration_s must be > 0, got {duration_s!r}")
+        raise bad_setting('record', f"duration_s must be > 0, got {duration_s!r}")
     if n_frames is not None and n_frames < 1:
-        raise DriverError(f"record: n_frames must be >= 1, got {n_frames!r}")
+        raise bad_setting('record', f"n_frames must be >= 1, got {n_frames!r}")
     t0 = time.monotonic()
     rows: dict[int, np.ndarray] = {}
     times: dict[int, float] = {}

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import time
 
-from livelaban.drivers.base import Option, at_least
+from livelaban.drivers.base import Option, at_least, bad_setting, optional_import
 from livelaban.drivers.serial_trackers import (
     COMMON_OPTIONS,
     TrackerDriver,
@@ -99,7 +99,7 @@ class UsbTrackerDriver(TrackerDriver):
         o = self.option_values(opts)
         kind = target.strip().strip("/").lower()
         if kind not in TARGETS:
-            raise DriverError(f"usb: unknown device {target!r}; known: {sorted(TARGETS)}")
+            raise bad_setting('usb', f"unknown device {target!r}; known: {sorted(TARGETS)}")
         self.kind = kind
         self.label, self.vendor, self.product, self.ep_out, self.ep_in, device = TARGETS[kind]
         self.index, self.backend = int(o["index"]), backend
@@ -109,16 +109,13 @@ class UsbTrackerDriver(TrackerDriver):
         self.start()
 
     def _connect(self) -> UsbLink:
-        try:
-            import usb.core
-            import usb.util
-        except ImportError as exc:  # pragma: no cover - pyusb is a dependency
-            raise DriverError(f"usb: pyusb is not installed: {exc}") from exc
+        core = optional_import("usb.core", "pyusb", None, "the usb driver")
+        util = optional_import("usb.util", "pyusb", None, "the usb driver")
         ident = f"{self.label} ({self.vendor:04x}:{self.product:04x})"
         try:
-            devs = list(usb.core.find(find_all=True, idVendor=self.vendor, idProduct=self.product,
-                                      backend=self.backend))
-        except usb.core.NoBackendError as exc:
+            devs = list(core.find(find_all=True, idVendor=self.vendor, idProduct=self.product,
+                                  backend=self.backend))
+        except core.NoBackendError as exc:
             raise DriverError(f"usb: no USB backend (install libusb-1.0) to look for the {ident}: {exc}") from exc
         if len(devs) <= self.index:
             raise DriverError(
@@ -133,8 +130,8 @@ class UsbTrackerDriver(TrackerDriver):
             except NotImplementedError:
                 pass
             dev.set_configuration()
-            usb.util.claim_interface(dev, INTERFACE)
-        except usb.core.USBError as exc:
-            usb.util.dispose_resources(dev)
+            util.claim_interface(dev, INTERFACE)
+        except core.USBError as exc:
+            util.dispose_resources(dev)
             raise DriverError(f"usb: cannot claim the {ident}: {exc}") from exc
         return UsbLink(dev, self.ep_out, self.ep_in)

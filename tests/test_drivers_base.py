@@ -7,7 +7,7 @@ from livelaban.drivers.base import Driver, Option, parse_url
 from livelaban.drivers.live import LiveDriver
 
 from livelaban.capture.frame import Frame
-from livelaban.errors import DriverError, EndOfStream
+from livelaban.errors import ConfigError, EndOfStream
 
 
 def test_parse_url_forms():
@@ -22,7 +22,7 @@ def test_parse_url_forms():
 
 @pytest.mark.parametrize("url", ["demo.c3d", "3x:foo", "replay:x?speed=1&speed=2"])
 def test_parse_url_rejects(url):
-    with pytest.raises(DriverError):
+    with pytest.raises(ConfigError):
         parse_url(url)
 
 
@@ -34,16 +34,16 @@ class _Counting(Driver):
 def test_parse_options_defaults_types_and_unknown():
     assert _Counting.parse_options({}) == {"n": 3, "speed": 1.0}
     assert _Counting.parse_options({"n": "7"}) == {"n": 7, "speed": 1.0}
-    with pytest.raises(DriverError, match="unknown option 'bogus'.*known options"):
+    with pytest.raises(ConfigError, match="unknown option 'bogus'.*known options"):
         _Counting.parse_options({"bogus": "1"})
-    with pytest.raises(DriverError, match="option n='x'"):
+    with pytest.raises(ConfigError, match="option n='x'"):
         _Counting.parse_options({"n": "x"})
 
 
 def test_unknown_scheme_names_installed():
     from livelaban.drivers.base import open_driver
 
-    with pytest.raises(DriverError, match="unknown driver scheme 'nosuch'"):
+    with pytest.raises(ConfigError, match="unknown driver scheme 'nosuch'"):
         open_driver("nosuch:thing")
 
 
@@ -149,14 +149,14 @@ class _Checked(Driver):
 def test_option_values_fill_defaults_and_refuse_unknown_names():
     assert _Checked.option_values({}) == {"queue": 256, "rate": None}
     assert _Checked.option_values({"rate": 30.0}) == {"queue": 256, "rate": 30.0}
-    with pytest.raises(DriverError, match=r"checked: unknown option 'rat'; known options: \['queue', 'rate'\]"):
+    with pytest.raises(ConfigError, match=r"checked: unknown option 'rat'; known options: \['queue', 'rate'\]"):
         _Checked.option_values({"rat": 30.0})
 
 
 def test_check_options_parses_the_text_of_direct_values_and_keeps_none():
     assert _Checked.check_options({"queue": 8, "rate": None}) == {"queue": 8, "rate": None}
     assert _Checked.check_options({"queue": "9", "rate": 2}) == {"queue": 9, "rate": 2.0}
-    with pytest.raises(DriverError, match=r"checked: option queue=2\.5: invalid literal"):  # shows the value given
+    with pytest.raises(ConfigError, match=r"checked: option queue=2\.5: invalid literal"):  # shows the value given
         _Checked.check_options({"queue": 2.5})
 
 

@@ -18,9 +18,9 @@ from livelaban.drivers import natnet_encode as ne
 from livelaban.drivers import natnet_layout as nl
 from livelaban.drivers import natnet_messages as nm
 from livelaban.drivers.base import open_driver
-from livelaban.drivers.natnet import NatNetSession
+from livelaban.drivers.natnet_session import NatNetSession
 
-from livelaban.errors import DriverError, EndOfStream
+from livelaban.errors import ConfigError, DriverError, EndOfStream
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from drivertools import read_frames, wait_until  # noqa: E402
@@ -917,17 +917,17 @@ def test_skeletons_rigid_body_and_marker_set_are_separate_performers_over_udp(pe
 
 
 def test_options_and_url_errors(peer):
-    with pytest.raises(DriverError, match="unknown option 'bogus'"):
+    with pytest.raises(ConfigError, match="unknown option 'bogus'"):
         open_driver(f"natnet://127.0.0.1:{peer.port}?bogus=1")
-    with pytest.raises(DriverError, match="mode="):
+    with pytest.raises(ConfigError, match="mode="):
         open_driver(f"natnet://127.0.0.1:{peer.port}?mode=broadcast")
-    with pytest.raises(DriverError, match="version="):
+    with pytest.raises(ConfigError, match="version="):
         open_driver(f"natnet://127.0.0.1:{peer.port}?version=2.9")
-    with pytest.raises(DriverError, match="multicast="):
+    with pytest.raises(ConfigError, match="multicast="):
         open_driver(f"natnet://127.0.0.1:{peer.port}?multicast=10.0.0.1")
-    with pytest.raises(DriverError, match="give the Motive host"):
+    with pytest.raises(ConfigError, match="give the Motive host"):
         open_driver("natnet://")
-    with pytest.raises(DriverError, match="command port"):
+    with pytest.raises(ConfigError, match="command port"):
         open_driver("natnet://127.0.0.1:99999")
     with pytest.raises(DriverError, match="cannot open"):
         open_driver(f"natnet://127.0.0.1:{peer.port}?mode=unicast&interface=192.0.2.1")  # not ours: bind fails
@@ -1223,15 +1223,20 @@ def test_session_maps_active_markers_by_the_rigid_body_labels():
 def test_doctests():
     import doctest
 
-    from livelaban.drivers import natnet, natnet_decode, natnet_layout, natnet_messages
+    from livelaban.drivers import (
+        natnet_decode,
+        natnet_layout,
+        natnet_messages,
+        natnet_session,
+    )
 
-    for module, n in ((natnet_messages, 3), (natnet_decode, 2), (natnet_layout, 5), (natnet, 2)):
+    for module, n in ((natnet_messages, 3), (natnet_decode, 2), (natnet_layout, 5), (natnet_session, 2)):
         result = doctest.testmod(module)
         assert result.failed == 0 and result.attempted == n
 
 
 def test_layouts_name_rigid_body_markers_without_a_marker_set():
-    from livelaban.drivers.natnet import layouts_from
+    from livelaban.drivers.natnet_session import layouts_from
 
     md = nd.decode(_packet("modeldef_packet_v3.bin"), V3)
     alone = nm.ModelDefinitions((md.rigid_bodies[0], nm.SkeletonDescription("Bones", 3, ())))

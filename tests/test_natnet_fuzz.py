@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from livelaban.drivers import natnet_decode as nd
 from livelaban.drivers import natnet_encode as ne
 from livelaban.drivers import natnet_messages as nm
-from livelaban.drivers.natnet import NatNetSession, layouts_from
+from livelaban.drivers.natnet_session import NatNetSession, layouts_from
 
 from livelaban.errors import DriverError
 

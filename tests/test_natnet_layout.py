@@ -15,7 +15,7 @@ from livelaban.drivers import natnet_decode as nd
 from livelaban.drivers import natnet_encode as ne
 from livelaban.drivers import natnet_layout as nl
 from livelaban.drivers import natnet_messages as nm
-from livelaban.drivers.natnet import NatNetSession
+from livelaban.drivers.natnet_session import NatNetSession
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "natnet" / "test_data"
 V3, V40, V41 = nm.Version(3), nm.Version(4, 0), nm.Version(4, 1)

@@ -13,19 +13,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 from livelaban.drivers.base import open_driver
+from livelaban.drivers.osc_codec import PacketLayout, split_packet
 from livelaban.drivers.osc_in import MarkerAssembler, OscInDriver
-from livelaban.drivers.vmc import (
+from livelaban.drivers.vmc import VmcAssembler
+from livelaban.drivers.vmc_skeleton import (
     BONE_INDEX,
     HUMAN_BONES,
     PARENTS,
     TOPOLOGICAL,
-    PacketLayout,
-    VmcAssembler,
     forward_kinematics,
     forward_kinematics_rows,
     quat_mul,
     quat_rotate,
-    split_packet,
     unit_quaternion,
 )
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
@@ -34,7 +33,7 @@ from pythonosc.udp_client import SimpleUDPClient
 from scipy.spatial.transform import Rotation
 
 from livelaban.capture.markers import MarkerMap
-from livelaban.errors import DriverError, EndOfStream
+from livelaban.errors import ConfigError, DriverError, EndOfStream
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from drivertools import read_frames, wait_until  # noqa: E402
@@ -895,15 +894,15 @@ def test_slow_consumer_overflow_drops_oldest(vmc_driver):
 
 
 def test_options_and_url_errors():
-    with pytest.raises(DriverError, match="unknown option 'rate'"):
+    with pytest.raises(ConfigError, match="unknown option 'rate'"):
         open_driver("osc://127.0.0.1:0?rate=30")
-    with pytest.raises(DriverError, match="format"):
+    with pytest.raises(ConfigError, match="format"):
         open_driver("osc://127.0.0.1:0?format=json")
-    with pytest.raises(DriverError, match="bad port"):
+    with pytest.raises(ConfigError, match="bad port"):
         open_driver("osc://127.0.0.1:70000")
-    with pytest.raises(DriverError, match="units= applies to format=markers only"):
+    with pytest.raises(ConfigError, match="units= applies to format=markers only"):
         open_driver("osc://127.0.0.1:0?units=mm")
-    with pytest.raises(DriverError, match="queue"):
+    with pytest.raises(ConfigError, match="queue"):
         open_driver("osc://127.0.0.1:0?queue=0")
     with pytest.raises(DriverError, match="cannot open"):
         with open_driver("osc://127.0.0.1:0") as taken:

@@ -13,15 +13,17 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from livelaban.drivers.osc_codec import FAST_TAGS, TYPE_TAGS, decode_message
-from livelaban.drivers.osc_in import MarkerAssembler
-from livelaban.drivers.vmc import (
-    HUMAN_BONES,
+from livelaban.drivers.osc_codec import (
+    FAST_TAGS,
     MAX_DEPTH,
+    TYPE_TAGS,
     MalformedPacket,
-    VmcAssembler,
+    decode_message,
     split_packet,
 )
+from livelaban.drivers.osc_in import MarkerAssembler
+from livelaban.drivers.vmc import VmcAssembler
+from livelaban.drivers.vmc_skeleton import HUMAN_BONES
 from pythonosc import osc_message
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message_builder import OscMessageBuilder

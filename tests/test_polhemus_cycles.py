@@ -16,15 +16,16 @@ from hypothesis import strategies as st
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from emulators import PolhemusCore  # noqa: E402
 from livelaban.drivers import polhemus_protocol as ph  # noqa: E402
-from livelaban.drivers.serial_trackers import PolhemusSession  # noqa: E402
+from livelaban.drivers import polhemus_stream as ps  # noqa: E402
+from livelaban.drivers.tracker_sessions import PolhemusSession  # noqa: E402
 
-from livelaban.errors import DriverError  # noqa: E402
+from livelaban.errors import ConfigError  # noqa: E402
 
 
 class _Counting:
     """Wraps a session's `CycleLayout` to count the cycles the fast path took."""
 
-    def __init__(self, layout: ph.CycleLayout) -> None:
+    def __init__(self, layout: ps.CycleLayout) -> None:
         self.layout, self.cycles = layout, 0
         self.stations, self.cycle_bytes = layout.stations, layout.cycle_bytes
 
@@ -96,12 +97,12 @@ def test_fast_path_frames_carry_the_device_values():
 
 
 def test_cycle_layout_refuses_what_it_cannot_read():
-    with pytest.raises(DriverError, match="ASCII"):
-        ph.CycleLayout(ph.OutputList.make((2, 1), binary=False), (1,))
-    with pytest.raises(DriverError, match="fastrak"):
-        ph.CycleLayout(ph.OutputList.make((2, 0), model="fastrak"), (1,))
-    with pytest.raises(DriverError, match="17"):
-        ph.CycleLayout(ph.OutputList.make((2, 0)), (1, 17))
+    with pytest.raises(ConfigError, match="ASCII"):
+        ps.CycleLayout(ph.OutputList.make((2, 1), binary=False), (1,))
+    with pytest.raises(ConfigError, match="fastrak"):
+        ps.CycleLayout(ph.OutputList.make((2, 0), model="fastrak"), (1,))
+    with pytest.raises(ConfigError, match="17"):
+        ps.CycleLayout(ph.OutputList.make((2, 0)), (1, 17))
     assert PolhemusSession(stations=2, binary=False)._cycles is None
 
 

@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 from livelaban.drivers import qtm_protocol as qp
 from livelaban.drivers.base import open_driver
-from livelaban.drivers.qtm import QtmDriver, QtmSession
+from livelaban.drivers.qtm import QtmDriver
+from livelaban.drivers.qtm_session import QtmSession
 
-from livelaban.errors import DriverError, EndOfStream
+from livelaban.errors import ConfigError, DriverError, EndOfStream
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import qtm_server as srv  # noqa: E402  (the test server lives beside the tests)
@@ -657,19 +658,19 @@ def test_session_mismatched_marker_count_is_skipped_and_parameters_asked_again()
 
 
 def test_options_and_url_errors(server):
-    with pytest.raises(DriverError, match="unknown option 'bogus'"):
+    with pytest.raises(ConfigError, match="unknown option 'bogus'"):
         open_driver(_url(server, bogus=1))
     for bad in ("transport=sctp", "udp_port=80", "frequency=0", "components=6d", "version=2.0", "queue=0",
                 "watchdog_ms=-1"):
-        with pytest.raises(DriverError, match=bad.split("=")[0] + "="):
+        with pytest.raises(ConfigError, match=bad.split("=")[0] + "="):
             open_driver(_url(server) + "?" + bad)
-    with pytest.raises(DriverError, match="transport="):
+    with pytest.raises(ConfigError, match="transport="):
         QtmDriver(f"127.0.0.1:{server.port}", transport="sctp")  # direct construction is checked alike
     with pytest.raises(TypeError):
         QtmDriver(f"127.0.0.1:{server.port}", bogus=1)
-    with pytest.raises(DriverError, match="give the QTM host"):
+    with pytest.raises(ConfigError, match="give the QTM host"):
         open_driver("qtm://")
-    with pytest.raises(DriverError, match="bad port"):
+    with pytest.raises(ConfigError, match="bad port"):
         open_driver("qtm://127.0.0.1:99999")
     with pytest.raises(DriverError, match="refused protocol version 1.99|Version NOT supported"):
         open_driver(_url(server, version="1.99"))

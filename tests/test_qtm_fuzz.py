@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from livelaban.drivers import qtm_protocol as qp
-from livelaban.drivers.qtm import QtmSession
+from livelaban.drivers.qtm_session import QtmSession
 
 from livelaban.errors import DriverError
 

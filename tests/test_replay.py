@@ -13,7 +13,7 @@ from livelaban.drivers.replay import ReplayDriver, record_stream, split_performe
 
 from livelaban.capture.frame import Recording
 from livelaban.cli import main
-from livelaban.errors import DriverError, EndOfStream, FormatError
+from livelaban.errors import ConfigError, DriverError, EndOfStream, FormatError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 TENNIS = DATA / "c3d" / "ktk_kinematics_tennis_serve.c3d"
@@ -130,7 +130,7 @@ def test_start_and_end_window():
         assert drv.read(1.0).index == 502 and time.monotonic() - t == pytest.approx(0.01, abs=0.008)
     with pytest.raises(DriverError, match="holds no frame"):
         open_driver(f"replay:{TENNIS}?start_s=30")
-    with pytest.raises(DriverError, match="must be after start_s"):
+    with pytest.raises(ConfigError, match="must be after start_s"):
         open_driver(f"replay:{TENNIS}?start_s=3&end_s=2")
 
 
@@ -182,7 +182,7 @@ def test_performers_from_subject_prefixes():
     assert frames[0].positions.shape == (8, 3) and frames[1].positions.shape == (43, 3)
     with open_driver(f"replay:{PYOMECA}?speed=0&performer=Daphnee") as drv:
         assert list(drv.streams) == ["Daphnee"] and len(list(drv)) == 580
-    with pytest.raises(DriverError, match=r"no performer 'Anna'.*\['Daphnee', 'boite'\]"):
+    with pytest.raises(ConfigError, match=r"no performer 'Anna'.*\['Daphnee', 'boite'\]"):
         open_driver(f"replay:{PYOMECA}?performer=Anna")
     with open_driver(f"replay:{_need(TENNIS)}?speed=0") as drv:
         assert list(drv.streams) == ["Derrick"] and drv.streams["Derrick"].marker_names[0] == "C7"
@@ -198,13 +198,13 @@ def test_options_forwarded_and_checked(tmp_path):
         assert drv.recording.meta["units_used"] == "m"
     assert first.positions[4, 0] == pytest.approx(699.7365)
     assert first.t_s == 0.0 and first.index == 1  # TRC: its own Time column
-    with pytest.raises(DriverError, match=r"option speed='-1'"):
+    with pytest.raises(ConfigError, match=r"option speed='-1'"):
         open_driver(f"replay:{TRC}?speed=-1")
-    with pytest.raises(DriverError, match="unknown option 'sped'"):
+    with pytest.raises(ConfigError, match="unknown option 'sped'"):
         open_driver(f"replay:{TRC}?sped=2")
     with pytest.raises(FormatError, match="skeleton= applies to .amc files only"):
         open_driver(f"replay:{TRC}?skeleton=86.asf")
-    with pytest.raises(DriverError, match="no file given"):
+    with pytest.raises(ConfigError, match="no file given"):
         open_driver("replay:")
     for name, content in (("empty.c3d", b""), ("empty.trc", b""), ("empty.tsv", b""), ("noise.c3d", b"\x02\x17" * 600)):
         (tmp_path / name).write_bytes(content)

@@ -16,7 +16,8 @@ import serial
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from emulators import PolhemusCore, PtyPair  # noqa: E402
-from livelaban.drivers.serial_trackers import PolhemusSession, SerialLink  # noqa: E402
+from livelaban.drivers.serial_trackers import SerialLink  # noqa: E402
+from livelaban.drivers.tracker_sessions import PolhemusSession  # noqa: E402
 
 needs_socat = pytest.mark.skipif(shutil.which("socat") is None, reason="socat is not installed (apt-get install socat)")
 

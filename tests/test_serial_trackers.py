@@ -18,7 +18,7 @@ from livelaban.drivers import open_driver  # noqa: E402
 from livelaban.drivers.serial_trackers import SerialTrackerDriver  # noqa: E402
 
 from livelaban.capture.markers import MarkerMap  # noqa: E402
-from livelaban.errors import DriverError, EndOfStream  # noqa: E402
+from livelaban.errors import ConfigError, DriverError, EndOfStream  # noqa: E402
 
 pytestmark = pytest.mark.skipif(shutil.which("socat") is None, reason="socat is not installed (apt-get install socat)")
 
@@ -352,15 +352,15 @@ def test_silent_device_fires_watchdog_then_resumes(rigs, peer):
 
 
 def test_options_are_checked():
-    with pytest.raises(DriverError, match="unknown option 'bogus'"):
+    with pytest.raises(ConfigError, match="unknown option 'bogus'"):
         open_driver("serial:///dev/null?device=fob&bogus=1")
-    with pytest.raises(DriverError, match="device=fob or device=polhemus"):
+    with pytest.raises(ConfigError, match="device=fob or device=polhemus"):
         open_driver("serial:///dev/null")
-    with pytest.raises(DriverError, match="range_in"):
+    with pytest.raises(ConfigError, match="range_in"):
         open_driver("serial:///dev/null?device=fob&range_in=50")
-    with pytest.raises(DriverError, match="'mode' does not apply"):
+    with pytest.raises(ConfigError, match="'mode' does not apply"):
         open_driver("serial:///dev/null?device=fob&mode=ascii")
-    with pytest.raises(DriverError, match="names= gives 1 names for 2"):
+    with pytest.raises(ConfigError, match="names= gives 1 names for 2"):
         open_driver("serial:///dev/null?device=fob&birds=2&names=wrist")
     with pytest.raises(DriverError, match="cannot open"):
         open_driver("serial:///dev/does-not-exist?device=fob")

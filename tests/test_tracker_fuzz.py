@@ -9,7 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from livelaban.drivers import fob_protocol as fob
 from livelaban.drivers import polhemus_protocol as ph
-from livelaban.drivers.serial_trackers import FobSession, PolhemusSession
+from livelaban.drivers import polhemus_stream as ps
+from livelaban.drivers.tracker_sessions import FobSession, PolhemusSession
 
 FUZZ = settings(max_examples=150, deadline=None)
 
@@ -151,7 +152,7 @@ LIB_OUT = ph.OutputList.make((2, 7, 8, 9, 0))
 FASTRAK_OUT = ph.OutputList.make((2, 11, 0), model="fastrak")
 
 
-def _check_ph_conservation(d: ph.PolhemusDecoder, n_bytes: int) -> None:
+def _check_ph_conservation(d: ps.PolhemusDecoder, n_bytes: int) -> None:
     c = d.counters
     per = ph.HEADER_BYTES[d.output.model] + d.output.payload_bytes
     assert c["records"] * per + c["garbage_bytes"] + c["other_bytes"] + d.pending == n_bytes
@@ -169,7 +170,7 @@ def _check_ph_records(recs) -> None:
 def test_polhemus_random_bytes_are_counted_skips(data, cuts, out, tagged):
     if tagged:  # random bytes behind real headers reach the payload checks, not just the tag search
         data = b"".join(b"LY\x01C\x00\x00\x25\x00" + data[i : i + 40] for i in range(0, len(data), 40))
-    d = ph.PolhemusDecoder(out)
+    d = ps.PolhemusDecoder(out)
     recs = _feed_split(d, data, cuts)
     _check_ph_conservation(d, len(data))
     _check_ph_records(recs)
@@ -180,7 +181,7 @@ def test_polhemus_random_bytes_are_counted_skips(data, cuts, out, tagged):
 def test_polhemus_truncated_records_recover_every_intact_one(ops, cuts, out, tag):
     records = _liberty_records(40, out, tag)
     data, intact = _mutate(records, ops, flips=False)
-    d = ph.PolhemusDecoder(out)
+    d = ps.PolhemusDecoder(out)
     got = _feed_split(d, data, cuts)
     truth = [ph.decode_payload(r[ph.HEADER_BYTES[out.model]:], out, station=r[2] if out.model == "liberty"
                                else r[1] - 0x30, tag=tag if out.model == "liberty" else b"") for r in records]
@@ -188,7 +189,7 @@ def test_polhemus_truncated_records_recover_every_intact_one(ops, cuts, out, tag
         assert truth[i] in got
     assert len(got) <= len(records)
     _check_ph_conservation(d, len(data))
-    whole = ph.PolhemusDecoder(out)
+    whole = ps.PolhemusDecoder(out)
     assert whole.feed(data) == got and whole.counters == d.counters
 
 
@@ -197,7 +198,7 @@ def test_polhemus_truncated_records_recover_every_intact_one(ops, cuts, out, tag
 def test_polhemus_bit_flips_and_garbage_are_counted_skips(ops, cuts, out):
     records = _liberty_records(40, out)
     data, _ = _mutate(records, ops, flips=True)
-    d = ph.PolhemusDecoder(out)
+    d = ps.PolhemusDecoder(out)
     got = _feed_split(d, data, cuts)
     _check_ph_conservation(d, len(data))
     _check_ph_records(got)
@@ -212,7 +213,7 @@ FASTRAK_ASCII = ph.OutputList.make((2, 11, 1), model="fastrak", binary=False)
 def test_polhemus_ascii_lines_mutated(ops, cuts, out):
     records = _liberty_records(30, out)
     data, intact = _mutate(records, ops, flips=True)
-    d = ph.PolhemusDecoder(out)
+    d = ps.PolhemusDecoder(out)
     got = _feed_split(d, data, cuts)
     _check_ph_records(got)
     truth = [ph.decode_ascii_line(r[:-2], out) for r in records]

@@ -36,7 +36,8 @@ import numpy as np
 import pytest
 from livelaban.drivers import fob_protocol as fob
 from livelaban.drivers import polhemus_protocol as ph
-from livelaban.drivers.serial_trackers import FobSession, PolhemusSession
+from livelaban.drivers import polhemus_stream as ps
+from livelaban.drivers.tracker_sessions import FobSession, PolhemusSession
 
 INCH_M = 0.0254
 
@@ -127,7 +128,7 @@ def test_liberty_binary_record():
     assert len(data) == 8 + 37
     out = ph.OutputList.make((2, 7, 8, 9, 0))
     assert out.payload_bytes == 37
-    dec = ph.PolhemusDecoder(out)
+    dec = ps.PolhemusDecoder(out)
     (rec,) = dec.feed(data)
     assert rec.tag == b"LY" and rec.station == 1 and rec.command == ord("C") and rec.error == 0
     assert np.abs(np.subtract(rec.position, (12.34, -2.5, 30.0))).max() <= 12.34 * 2**-23  # float32: half an ulp
@@ -148,7 +149,7 @@ def test_liberty_binary_cycle_through_the_session_and_a_patriot_tag():
     expected_m = np.array([[12.34, 2.5, -30.0], [-1.0, -0.5, -20.0]]) * 0.01  # cm, turned z up
     assert np.abs(frame.positions - expected_m).max() <= 1e-7
     patriot = _hex("50 41 01 50 00 00 25 00" + LIBERTY_PAYLOAD)  # 'P' 'A', answer to 'P'
-    (rec,) = ph.PolhemusDecoder(ph.OutputList.make((2, 7, 8, 9, 0))).feed(patriot)
+    (rec,) = ps.PolhemusDecoder(ph.OutputList.make((2, 7, 8, 9, 0))).feed(patriot)
     assert rec.tag == b"PA" and rec.command == ord("P") and rec.frame_count == 7
 
 
@@ -157,7 +158,7 @@ def test_fastrak_ascii_record_line_with_touching_fields():
     # characters and touches the field before it
     line = b"01 -100.25  -2.50  30.00 0.5000-0.5000 0.5000 0.5000\r\n"
     out = ph.OutputList.make((2, 11, 1), model="fastrak", binary=False)
-    dec = ph.PolhemusDecoder(out)
+    dec = ps.PolhemusDecoder(out)
     (rec,) = dec.feed(line)
     assert rec.station == 1 and rec.error == 0
     assert np.abs(np.subtract(rec.position, (-100.25, -2.5, 30.0))).max() <= 0.005
@@ -169,7 +170,7 @@ def test_liberty_ascii_record_line():
     # station " 1" (2 characters), command 'C', error ' ', then position (3 decimals) and quaternion (4)
     line = b" 1C   12.340   -2.500   30.000   0.5000  -0.5000   0.5000   0.5000\r\n"
     out = ph.OutputList.make((2, 7, 1), binary=False)
-    (rec,) = ph.PolhemusDecoder(out).feed(line)
+    (rec,) = ps.PolhemusDecoder(out).feed(line)
     assert rec.station == 1 and rec.command == ord("C") and rec.error == 0
     assert np.abs(np.subtract(rec.position, (12.34, -2.5, 30.0))).max() <= 0.0005
     assert np.abs(np.subtract(rec.quaternion, (0.5, -0.5, 0.5, 0.5))).max() <= 0.00005

@@ -18,7 +18,7 @@ from livelaban.drivers import fob_protocol as fob  # noqa: E402
 from livelaban.drivers.base import driver_class  # noqa: E402
 from livelaban.drivers.usb_trackers import UsbTrackerDriver  # noqa: E402
 
-from livelaban.errors import DriverError  # noqa: E402
+from livelaban.errors import ConfigError, DriverError  # noqa: E402
 
 INCH_M = 0.0254
 
@@ -110,11 +110,11 @@ def test_unplugged_at_open_is_a_clear_error():
     be.unplug()
     with pytest.raises(DriverError, match=r"no Ascension trakSTAR \(04b4:1005\) found: is it plugged in"):
         UsbTrackerDriver("trakstar", backend=be)
-    with pytest.raises(DriverError, match="unknown device 'polhemus-viper'"):
+    with pytest.raises(ConfigError, match="unknown device 'polhemus-viper'"):
         UsbTrackerDriver("polhemus-viper", backend=be)
-    with pytest.raises(DriverError, match="unknown option 'baud'"):
+    with pytest.raises(ConfigError, match="unknown option 'baud'"):
         UsbTrackerDriver("trakstar", backend=be, baud=9600)
-    with pytest.raises(DriverError, match=r"usb: option index='-1': must be >= 0, got '-1'"):  # not the last one
+    with pytest.raises(ConfigError, match=r"usb: option index='-1': must be >= 0, got '-1'"):  # not the last one
         UsbTrackerDriver.parse_options({"index": "-1"})
     assert driver_class("usb") is UsbTrackerDriver
 
@@ -287,9 +287,9 @@ def test_close_twice_then_end_of_stream():
 def test_doctests():
     import doctest
 
-    from livelaban.drivers import fob_protocol, polhemus_protocol, serial_trackers
+    from livelaban.drivers import fob_protocol, polhemus_stream, tracker_sessions
 
-    for module in (fob_protocol, polhemus_protocol, serial_trackers):
+    for module in (fob_protocol, polhemus_stream, tracker_sessions):
         result = doctest.testmod(module)
         assert result.failed == 0 and result.attempted > 0, module.__name__
 
