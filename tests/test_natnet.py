@@ -24,6 +24,7 @@ from livelaban.errors import ConfigError, DriverError, EndOfStream
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from drivertools import read_frames, wait_until  # noqa: E402
+from natnet_peer import MotivePeer, capture_frames, defs_and_info  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "natnet" / "test_data"
 V3 = nm.Version(3, 0)
@@ -325,21 +326,11 @@ def test_bad_versions_and_ids():
 # ------------------------------------------------------------------------------------ the session (no I/O)
 
 
-def _capture_frames(capture) -> list[bytes]:
-    return [d.payload for d in capture.to_port(1511)]
-
-
-def _defs_and_info(capture):
-    info = next(d.payload for d in capture.datagrams if d.src[1] == 1510 and d.payload[:2] == b"\x01\x00")
-    defs = next(d.payload for d in capture.datagrams if d.payload[:2] == b"\x05\x00")
-    return info, defs
-
-
 def test_session_names_performers_from_the_definitions(capture):
-    info, defs = _defs_and_info(capture)
+    info, defs = defs_and_info(capture)
     session = NatNetSession(names_wait_s=10.0)
     out = []
-    for k, raw in enumerate(_capture_frames(capture)):
+    for k, raw in enumerate(capture_frames(capture)):
         if k == 4:  # as captured: the definitions came after the first four frames
             out += session.feed(info, 0.0) + session.feed(defs, 0.0)
         out += session.feed(raw, float(k))
@@ -348,7 +339,7 @@ def test_session_names_performers_from_the_definitions(capture):
     assert session.streams["RaceQuad"].marker_names == ("Marker1", "Marker2", "Marker3", "Marker4", "Marker5")
     assert [f.index for f in out] == list(range(162734, 162734 + 518))
     assert [f.recv_s for f in out[:6]] == [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]  # held frames keep their times
-    first = nd.decode(_capture_frames(capture)[0], V3)
+    first = nd.decode(capture_frames(capture)[0], V3)
     np.testing.assert_array_equal(out[0].positions, first.labeled_markers.positions[:5])
     assert out[0].t_s == first.timestamp_s and out[0].data.stamp_transmit == first.stamp_transmit
     assert out[0].software_latency_s * 1000 == pytest.approx(0.8796, abs=1e-4)  # SampleClient: 0.88 ms
@@ -380,7 +371,7 @@ def test_session_occluded_marker_is_nan_with_definitions():
 
 
 def test_session_counts_gaps_duplicates_rewinds_and_garbage(capture):
-    raws = _capture_frames(capture)[:40]
+    raws = capture_frames(capture)[:40]
     session = NatNetSession(names_wait_s=0.0)
     order = raws[:10] + raws[15:20] + [raws[19]] + raws[30:40] + raws[:5] + [b"\x07\x00\x10\x00" + b"\xff" * 16]
     n = sum(len(session.feed(r, 0.0)) for r in order)
@@ -392,8 +383,8 @@ def test_session_counts_gaps_duplicates_rewinds_and_garbage(capture):
 
 
 def test_session_waits_for_names_then_falls_back_then_renames(capture):
-    raws = _capture_frames(capture)
-    _, defs = _defs_and_info(capture)
+    raws = capture_frames(capture)
+    _, defs = defs_and_info(capture)
     session = NatNetSession(names_wait_s=0.5, max_held=3)
     assert session.feed(raws[0], 0.0) == [] and session.feed(raws[1], 0.2) == []
     assert session.feed(raws[2], 0.3) == [] and session.feed(raws[3], 0.4) == []  # 4 held, max 3: one dropped
@@ -432,88 +423,6 @@ def test_session_a_bad_held_frame_costs_only_itself(release):
 # ------------------------------------------------------------------------- the driver against a loopback peer
 
 
-class MotivePeer:
-    """Motive's side of NatNet on 127.0.0.1, answering with the replies captured in traffic.pcapng.
-
-    It answers connect with the captured server info, a request for model definitions with the captured
-    definitions, and each NAT_REQUEST with the reply Motive gave to that same request in the capture. Like
-    Motive in unicast mode it streams only to clients that connected since it (re)started.
-    """
-
-    def __init__(self, capture, port: int = 0) -> None:
-        self.server_info, self.definitions = _defs_and_info(capture)
-        self.replies: dict[bytes, bytes] = {}
-        asked = None
-        for d in capture.datagrams:
-            if d.dst[1] == 1510 and d.payload[:2] == b"\x02\x00":
-                asked = d.payload[4:]
-            elif d.src[1] == 1510 and d.payload[:2] in (b"\x03\x00", b"\x64\x00") and asked is not None:
-                self.replies[asked] = d.payload
-                asked = None
-        self.stream = [d.payload for d in capture.datagrams if d.src[1] == 1511 or d.payload[:2] == b"\x0d\x00"]
-        self.port = port
-        self.received: list[int] = []
-        self.clients: list[tuple[str, int]] = []
-        self.sock = None
-        self.start()
-
-    def start(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind(("127.0.0.1", self.port))
-        self.port = self.sock.getsockname()[1]
-        self.sock.settimeout(0.02)
-        self.clients = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, args=(self.sock, self._stop), daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
-        self.sock.close()
-
-    def _serve(self, sock, stop) -> None:
-        while not stop.is_set():
-            try:
-                packet, addr = sock.recvfrom(65536)
-            except (TimeoutError, OSError):
-                continue
-            mid = int.from_bytes(packet[:2], "little")
-            self.received.append(mid)
-            if mid == nm.MessageId.CONNECT:
-                if addr not in self.clients:
-                    self.clients.append(addr)
-                sock.sendto(self.server_info, addr)
-            elif mid == nm.MessageId.REQUEST_MODELDEF:
-                sock.sendto(self.definitions, addr)
-            elif mid == nm.MessageId.REQUEST and packet[4:] in self.replies:
-                sock.sendto(self.replies[packet[4:]], addr)
-
-    def wait_client(self, timeout_s: float = 3.0) -> tuple[str, int]:
-        t_end = time.monotonic() + timeout_s
-        while not self.clients and time.monotonic() < t_end:
-            time.sleep(0.005)
-        assert self.clients, "the driver never connected"
-        return self.clients[-1]
-
-    def send_in_background(self, packets, rate_hz: float = 2000.0, to=None) -> threading.Thread:
-        to = to or self.wait_client()
-        thread = threading.Thread(target=self.send, args=(packets, rate_hz, to), daemon=True)
-        thread.start()
-        return thread
-
-    def send(self, packets, rate_hz: float = 2000.0, to: tuple[str, int] | None = None) -> None:
-        """Send datagrams to the newest client (or `to`), paced at `rate_hz` without drift."""
-        to = to or self.wait_client()
-        t0 = time.monotonic()
-        for k, packet in enumerate(packets):
-            due = t0 + k / rate_hz
-            while (wait := due - time.monotonic()) > 0:
-                time.sleep(min(wait, 0.002))
-            self.sock.sendto(packet, to)
-
-
 @pytest.fixture()
 def peer(capture):
     p = MotivePeer(capture)
@@ -546,7 +455,7 @@ def test_capture_replayed_over_loopback_yields_every_frame_in_order(peer, captur
         assert drv.counters["dropped"] == drv.counters["malformed"] == drv.counters["overflow"] == 0
         assert drv.session.version == V3
         # every frame carries the sender's numbers and stamps, and the receive time of this machine
-        truth = [nd.decode(p, V3) for p in _capture_frames(capture)]
+        truth = [nd.decode(p, V3) for p in capture_frames(capture)]
         for f, t in zip(frames, truth):
             np.testing.assert_array_equal(f.positions, t.labeled_markers.positions[:5])
             assert f.t_s == t.timestamp_s and f.data.stamp_mid_exposure == t.stamp_mid_exposure
@@ -557,7 +466,7 @@ def test_capture_replayed_over_loopback_yields_every_frame_in_order(peer, captur
 
 def test_fault_peer_restarts_and_frames_resume(peer, capture):
     """Motive goes away and comes back on the same port, forgetting its clients: the driver says hello again."""
-    raws = _capture_frames(capture)
+    raws = capture_frames(capture)
     with open_driver(_unicast(peer, watchdog_ms=150)) as drv:
         peer.send(raws[:60], rate_hz=1000.0)
         first = read_frames(drv, 60, timeout_s=5.0)
@@ -578,7 +487,7 @@ def test_fault_peer_restarts_and_frames_resume(peer, capture):
 
 def test_fault_garbage_burst_is_counted_and_skipped(peer, capture):
     rng = np.random.default_rng(5)
-    raws = _capture_frames(capture)[:100]
+    raws = capture_frames(capture)[:100]
     garbage = [rng.integers(0, 256, rng.integers(0, 400), dtype=np.uint8).tobytes() for _ in range(300)]
     garbage += [b"\x07\x00" + len(g).to_bytes(2, "little") + g for g in garbage[:100]]  # plausible headers too
     with open_driver(_unicast(peer)) as drv:
@@ -590,7 +499,7 @@ def test_fault_garbage_burst_is_counted_and_skipped(peer, capture):
 
 
 def test_fault_truncated_packets_are_counted_and_skipped(peer, capture):
-    raws = _capture_frames(capture)[:60]
+    raws = capture_frames(capture)[:60]
     cut = {k: raws[k][: 4 + (k * 37) % (len(raws[k]) - 4)] for k in range(10, 60, 5)}  # 10 frames cut short
     fixed_header = {k: bytearray(raws[k][: len(raws[k]) - 12]) for k in range(12, 60, 10)}  # 5 with sizes fixed
     for p in fixed_header.values():
@@ -607,7 +516,7 @@ def test_fault_truncated_packets_are_counted_and_skipped(peer, capture):
 
 
 def test_fault_frame_number_gap_is_counted_as_dropped(peer, capture):
-    raws = _capture_frames(capture)
+    raws = capture_frames(capture)
     sent = raws[:20] + raws[27:40] + raws[41:50]  # 7 then 1 frames never sent
     with open_driver(_unicast(peer)) as drv:
         peer.send(sent, rate_hz=2000.0)
@@ -632,7 +541,7 @@ def test_fault_silent_peer_watchdog_fires_read_returns_none_no_hang(peer):
 
 
 def test_slow_consumer_overflow_drops_oldest_and_counts(peer, capture):
-    raws = _capture_frames(capture)[:100]
+    raws = capture_frames(capture)[:100]
     with open_driver(_unicast(peer, queue=8)) as drv:
         peer.send(raws, rate_hz=5000.0)
         deadline = time.monotonic() + 5.0
@@ -643,7 +552,7 @@ def test_slow_consumer_overflow_drops_oldest_and_counts(peer, capture):
         assert drv.counters["overflow"] == 92 and drv.counters["frames"] == 100
         assert drv.read(0.05) is None
         # a session counter changing afterwards (a frame-number gap) leaves the queue's overflow count alone
-        peer.send(_capture_frames(capture)[101:102], rate_hz=5000.0)
+        peer.send(capture_frames(capture)[101:102], rate_hz=5000.0)
         assert read_frames(drv, 1, timeout_s=2.0)[0].index == 162835
         assert drv.counters["dropped"] == 1 and drv.counters["overflow"] == 92
 
@@ -748,7 +657,7 @@ def test_multicast_group_on_loopback_delivers_every_frame(capture):
             frames = read_frames(drv, 518, timeout_s=5.0)
             assert [f.index for f in frames] == list(range(162734, 162734 + 518))
             assert {f.performer for f in frames} == {"RaceQuad"}  # names from the definitions, asked for by unicast
-            truth = [nd.decode(p, V3) for p in _capture_frames(capture)]
+            truth = [nd.decode(p, V3) for p in capture_frames(capture)]
             for f, t in zip(frames, truth):
                 np.testing.assert_array_equal(f.positions, t.labeled_markers.positions[:5])
                 assert f.t_s == t.timestamp_s
@@ -771,7 +680,7 @@ def test_multicast_group_url_rejoins_after_the_membership_is_lost(capture):
     """
     _need_loopback_multicast()
     group, data_port = _test_group(), _free_udp_port()
-    raws = _capture_frames(capture)[:40]
+    raws = capture_frames(capture)[:40]
     lo = _lo_name()
     url = f"natnet://{group}:{data_port}?interface=127.0.0.1&rejoin_s=1.0&names_ms=0&watchdog_ms=600000"
     with open_driver(url) as drv, _loopback_sender() as sender:
@@ -949,7 +858,7 @@ def test_record_writes_a_live_stream_to_c3d(peer, capture, tmp_path):
 
     from livelaban.cli import main
 
-    raws = _capture_frames(capture)
+    raws = capture_frames(capture)
     out = tmp_path / "live.c3d"
 
     def later():
@@ -970,8 +879,8 @@ def test_record_writes_a_live_stream_to_c3d(peer, capture, tmp_path):
 
 
 def test_session_asks_again_for_unknown_models_and_changed_models(capture):
-    info, defs = _defs_and_info(capture)
-    raws = _capture_frames(capture)
+    info, defs = defs_and_info(capture)
+    raws = capture_frames(capture)
     session = NatNetSession(names_wait_s=1.0)
     session.feed(defs, 0.0)  # before the server info: the definitions' layout is recognised (3.0)
     assert session.definitions is not None and not session.need_definitions
