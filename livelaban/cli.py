@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from livelaban import __version__
 from livelaban.errors import LivelabanError
@@ -251,19 +252,103 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stop_on_signals(signums) -> tuple[list[bool], dict]:
+    """Handlers that set a flag (the loops end at their next poll and write what they hold), and the previous ones."""
+    import signal
+
+    flag = [False]
+
+    def handler(signum, frame) -> None:
+        flag[0] = True
+
+    previous = {sig: signal.signal(sig, handler) for sig in signums}
+    return flag, previous
+
+
+def _restore_signals(previous: dict) -> None:
+    import signal
+
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
+
+
 def _cmd_record(args: argparse.Namespace) -> int:
+    import signal
+
     from livelaban.drivers.base import open_driver
     from livelaban.drivers.formats.c3d import write_c3d
-    from livelaban.drivers.replay import record_stream
+    from livelaban.drivers.journal import JournalWriter, journal_path
+    from livelaban.drivers.record import record_stream
 
-    with _cpu_latency(args.cpu_latency_us), open_driver(args.url) as driver:
-        rec = record_stream(driver, performer=args.performer, duration_s=args.duration_s, n_frames=args.frames)
-    write_c3d(args.output, rec)
+    if args.recover is not None:
+        return _recover(args)
+    if args.url is None or args.output is None:
+        raise LivelabanError("record: give a driver URL and the .c3d to write (or --recover PATH)")
+    journal = Path(args.journal) if args.journal else journal_path(args.output)
+    # Ctrl-C, a service manager's SIGTERM and a closed terminal's SIGHUP all end the take the same way: the
+    # loop stops at its next poll and the C3D is written from what was received.
+    stopped, previous = _stop_on_signals((signal.SIGINT, signal.SIGTERM, signal.SIGHUP))
+    try:
+        with _cpu_latency(args.cpu_latency_us), open_driver(args.url) as driver, JournalWriter(journal) as jw:
+            try:
+                rec = record_stream(driver, performer=args.performer, duration_s=args.duration_s,
+                                    n_frames=args.frames, journal=jw, stop=lambda: stopped[0])
+            except LivelabanError:
+                if jw.frames == 0:  # nothing was kept: no journal to leave behind
+                    jw.close()
+                    journal.unlink(missing_ok=True)
+                raise
+    finally:
+        _restore_signals(previous)
+    _write_take(write_c3d, args.output, rec, journal)
+    journal.unlink()
+    how = " (stopped by a signal)" if stopped[0] else ""
     print(
         f"recorded {rec.meta['n_recorded']} frames of {rec.meta['performer']!r} ({rec.meta['n_gaps']} dropped, "
-        f"kept as gaps) at {rec.rate_hz:g} Hz to {args.output}",
+        f"kept as gaps) at {rec.rate_hz:g} Hz to {args.output}{how}",
         file=sys.stderr,
     )
+    return 0
+
+
+def _write_take(write_c3d, output, rec, journal: Path) -> None:
+    """Write the C3D and fsync it, so that the journal can go; a failure (a full disk, a missing directory) is a
+    clear error that leaves the journal where it is. ezc3d reports no failed write, so the file is checked: it
+    must exist and hold at least the points' data (four float32 a marker a frame)."""
+    import os
+
+    problem = None
+    try:
+        write_c3d(output, rec)
+        size = Path(output).stat().st_size
+        if size < 16 * rec.positions.shape[0] * rec.positions.shape[1]:
+            problem = f"the file holds {size} bytes, too few for {rec.positions.shape[0]} frames"
+        else:
+            fd = os.open(output, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+    except OSError as exc:
+        problem = exc.strerror or str(exc)
+    if problem is not None:
+        raise LivelabanError(
+            f"record: cannot write {output}: {problem}; the take ({rec.meta['n_recorded']} frames) is kept in the "
+            f"journal {journal} (`livelaban record --recover {journal}` writes it)"
+        )
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from livelaban.drivers.formats.c3d import write_c3d
+    from livelaban.drivers.record import recover, recover_paths
+
+    journal, output = recover_paths(args.recover, args.output or args.url)
+    rec = recover(journal)
+    _write_take(write_c3d, output, rec, journal)
+    journal.unlink()
+    torn = f"; {rec.meta['torn_bytes']} bytes of a record cut short dropped" if rec.meta["torn_bytes"] else ""
+    print(f"recovered {rec.meta['n_recorded']} frames of {rec.meta['performer']!r} ({rec.meta['n_gaps']} dropped, "
+          f"kept as gaps) at {rec.rate_hz:g} Hz from {journal} to {output}{torn}", file=sys.stderr)
     return 0
 
 
@@ -337,9 +422,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="settings file")
     p.set_defaults(func=_cmd_plot)
 
-    p = sub.add_parser("record", help="write any driver's stream (one performer) to a C3D file")
-    p.add_argument("url", help="driver URL, e.g. natnet://239.255.42.99:1511 or replay:take.trc?speed=0")
-    p.add_argument("output", help="the .c3d file to write")
+    p = sub.add_parser("record", help="write any driver's stream (one performer) to a C3D file, journaled as it comes")
+    p.add_argument("url", nargs="?", help="driver URL, e.g. natnet://239.255.42.99:1511 or replay:take.trc?speed=0")
+    p.add_argument("output", nargs="?", help="the .c3d file to write")
+    p.add_argument("--journal", metavar="PATH", help="where frames are journaled as they arrive (default: OUTPUT.journal)")
+    p.add_argument("--recover", metavar="PATH",
+                   help="write the C3D a journal holds (PATH: the journal, or the output it was kept for) after a "
+                        "kill or a crash; an optional second argument names the .c3d")
     p.add_argument("--duration-s", type=float, help="stop after this many seconds of wall clock")
     p.add_argument("--frames", type=int, help="stop after this many frames")
     p.add_argument("--performer", help="the performer to record (needed when the stream has several)")

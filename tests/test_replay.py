@@ -9,7 +9,8 @@ import pytest
 from livelaban.drivers.base import Driver, open_driver
 from livelaban.drivers.formats import read_recording
 from livelaban.drivers.formats.c3d import write_c3d
-from livelaban.drivers.replay import ReplayDriver, record_stream, split_performers
+from livelaban.drivers.record import record_stream
+from livelaban.drivers.replay import ReplayDriver, split_performers
 
 from livelaban.capture.frame import Recording
 from livelaban.cli import main

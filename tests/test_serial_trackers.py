@@ -385,7 +385,7 @@ def test_names_reach_the_marker_map(rigs):
 def test_record_stream_to_c3d(rigs, tmp_path):
     from livelaban.drivers.formats import read_recording
     from livelaban.drivers.formats.c3d import write_c3d
-    from livelaban.drivers.replay import record_stream
+    from livelaban.drivers.record import record_stream
 
     core = PolhemusCore(stations=2, rate_hz=240.0)
     rig = rigs(core, "device=polhemus&birds=2&rate_hz=240")
