@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib.metadata
 import ipaddress
 import math
+import socket
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -155,6 +156,69 @@ def ipv4(text: str) -> str:
         return str(ipaddress.IPv4Address(text.strip()))
     except ValueError:
         raise ValueError(f"not an IPv4 address: {text!r}") from None
+
+
+class AllowList:
+    """The ``allow=`` option of the listening drivers: the hosts whose datagrams are taken (the rest are counted as
+    ``foreign`` and dropped). Items, comma-separated: IPv4 addresses, networks (``10.0.0.0/24``) or host names,
+    resolved to all their IPv4 addresses when the driver opens (`resolve`).
+
+    Examples:
+        >>> allow = AllowList.parse("127.0.0.1, 10.1.0.0/16").resolve("osc")
+        >>> "127.0.0.1" in allow, "10.1.2.3" in allow, "10.2.0.1" in allow
+        (True, True, False)
+    """
+
+    def __init__(self, items: tuple[str, ...]) -> None:
+        self.items = items
+        self._hosts: frozenset[str] = frozenset()
+        self._networks: tuple[ipaddress.IPv4Network, ...] = ()
+
+    @classmethod
+    def parse(cls, text: str) -> AllowList:
+        items = tuple(t.strip() for t in text.split(",") if t.strip())
+        if not items:
+            raise ValueError("names no host")
+        for item in items:
+            if "/" in item:
+                try:
+                    ipaddress.IPv4Network(item, strict=False)
+                except ValueError:
+                    raise ValueError(f"not an IPv4 network: {item!r}") from None
+            elif not all(part.isalnum() or part == "" for part in item.replace("-", "").replace("_", "").split(".")):
+                raise ValueError(f"not a host name or IPv4 address: {item!r}")
+        return cls(items)
+
+    def resolve(self, scheme: str) -> AllowList:
+        """Resolve the host names (a name that does not resolve is a `DriverError`); returns self."""
+        hosts, networks = set(), []
+        for item in self.items:
+            if "/" in item:
+                networks.append(ipaddress.IPv4Network(item, strict=False))
+                continue
+            try:
+                hosts.update(info[4][0] for info in socket.getaddrinfo(item, None, socket.AF_INET))
+            except OSError as exc:
+                raise DriverError(f"{scheme}: allow={item!r} does not resolve: {exc}") from None
+        self._hosts, self._networks = frozenset(hosts), tuple(networks)
+        return self
+
+    def __contains__(self, host: str) -> bool:
+        if host in self._hosts:
+            return True
+        if not self._networks:
+            return False
+        address = ipaddress.IPv4Address(host)
+        return any(address in net for net in self._networks)
+
+    def __str__(self) -> str:  # the option's text: `Driver.check_options` parses it again
+        return ",".join(self.items)
+
+    def __repr__(self) -> str:
+        return f"AllowList({str(self)!r})"
+
+
+ALLOW_HELP = "take datagrams only from these hosts (names, IPv4 addresses, networks a.b.c.d/n; comma-separated)"
 
 
 class Driver(ABC):

@@ -17,6 +17,8 @@ import time
 from livelaban.drivers import natnet_encode as ne
 from livelaban.drivers import natnet_messages as nm
 from livelaban.drivers.base import (
+    ALLOW_HELP,
+    AllowList,
     Option,
     at_least,
     bad_setting,
@@ -73,6 +75,7 @@ class NatNetDriver(LiveDriver):
         "names_ms": Option(non_negative, 1000.0, "how long frames wait for the model definitions (marker names)"),
         "keepalive_s": Option(positive, 1.0, "unicast: send a keep-alive to the command port this often"),
         "up": Option(choice(*UP_AXES), "y", "the vertical axis of Motive's streaming settings (Motive's default: y)"),
+        "allow": Option(AllowList.parse, None, ALLOW_HELP + "; default: any"),
     }
 
     def __init__(
@@ -90,10 +93,11 @@ class NatNetDriver(LiveDriver):
         names_ms: float = 1000.0,
         keepalive_s: float = 1.0,
         up: str = "y",
+        allow: AllowList | str | None = None,
     ) -> None:
         given = {"data_port": data_port, "multicast": multicast, "interface": interface, "mode": mode,
                  "version": version, "rejoin_s": rejoin_s, "watchdog_ms": watchdog_ms, "queue": queue,
-                 "names_ms": names_ms, "keepalive_s": keepalive_s, "up": up}
+                 "names_ms": names_ms, "keepalive_s": keepalive_s, "up": up, "allow": allow}
         o = self.check_options(given)  # the same checks as the URL options, for direct construction too
         super().__init__(queue_size=o["queue"], watchdog_ms=o["watchdog_ms"], thread_name="livelaban-natnet")
         host, _, port_text = target.strip().rpartition(":") if ":" in target else (target.strip(), "", "")
@@ -122,7 +126,8 @@ class NatNetDriver(LiveDriver):
             source=f"natnet://{target}",
         )
         self.streams = self.session.streams
-        self.counters.update({"rejoins": 0, "duplicates": 0, "rewinds": 0, "unnamed": 0})
+        self.counters.update({"rejoins": 0, "duplicates": 0, "rewinds": 0, "unnamed": 0, "foreign": 0})
+        self.allow: AllowList | None = o["allow"].resolve("natnet") if o["allow"] is not None else None
         self._cmd: socket.socket | None = None
         self._data: socket.socket | None = None
         self._next_keepalive = self._next_rejoin = self._next_defs = 0.0
@@ -207,10 +212,17 @@ class NatNetDriver(LiveDriver):
         if not socks:
             raise DriverError("natnet: no socket open")
         ready, _, _ = select.select(socks, [], [], timeout_s)
+        allow = self.allow
         for sock in ready:
             while True:  # drain: a burst costs one wake-up
                 try:
-                    packet = sock.recv(65536)
+                    if allow is None:
+                        packet = sock.recv(65536)
+                    else:
+                        packet, addr = sock.recvfrom(65536)
+                        if addr[0] not in allow:
+                            self.counters["foreign"] += 1
+                            continue
                 except (BlockingIOError, InterruptedError):
                     break
                 self._handle(packet, time.monotonic())

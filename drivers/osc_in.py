@@ -29,7 +29,16 @@ import socket
 import time
 
 import numpy as np
-from livelaban.drivers.base import Option, at_least, bad_setting, choice, port, positive
+from livelaban.drivers.base import (
+    ALLOW_HELP,
+    AllowList,
+    Option,
+    at_least,
+    bad_setting,
+    choice,
+    port,
+    positive,
+)
 from livelaban.drivers.live import LiveDriver, close_sockets
 from livelaban.drivers.osc_codec import OscAssembler, OscMessage, numbers
 from livelaban.drivers.vmc import VmcAssembler
@@ -290,6 +299,7 @@ class OscInDriver(LiveDriver):
         "queue": Option(at_least(1), 256, "frames waiting for read(); when full the oldest is dropped (counted)"),
         "units": Option(choice(*UNITS_M), None, "markers: unit of the positions sent (m, cm, mm, in; default m); not for vmc"),
         "up": Option(choice(*UP_AXES), None, "markers: the sender's vertical axis (x, y, z; default y); not for vmc"),
+        "allow": Option(AllowList.parse, None, ALLOW_HELP + "; default: any"),
     }
 
     def __init__(self, target: str = "", **opts) -> None:
@@ -312,6 +322,8 @@ class OscInDriver(LiveDriver):
         self.streams = self.session.streams
         for key in self.session.counters:
             self.counters.setdefault(key, 0)
+        self.allow: AllowList | None = o["allow"].resolve("osc") if o["allow"] is not None else None
+        self.counters["foreign"] = 0
         self._sock: socket.socket | None = None
         self._copied_keys = tuple(k for k in self.session.counters if k not in ("frames", "packets"))
         self._copied = operator.itemgetter(*self._copied_keys)
@@ -341,9 +353,16 @@ class OscInDriver(LiveDriver):
         ready, _, _ = select.select([self._sock], [], [], timeout_s)
         if not ready:
             return
+        allow = self.allow
         while True:  # drain: a burst costs one wake-up
             try:
-                dgram = self._sock.recv(65536)
+                if allow is None:
+                    dgram = self._sock.recv(65536)
+                else:
+                    dgram, addr = self._sock.recvfrom(65536)
+                    if addr[0] not in allow:
+                        self.counters["foreign"] += 1
+                        continue
             except (BlockingIOError, InterruptedError):
                 break
             recv_s = time.monotonic()

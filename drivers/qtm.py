@@ -38,7 +38,16 @@ import socket
 import time
 
 from livelaban.drivers import qtm_protocol as qp
-from livelaban.drivers.base import Option, at_least, bad_setting, choice, port, positive
+from livelaban.drivers.base import (
+    ALLOW_HELP,
+    AllowList,
+    Option,
+    at_least,
+    bad_setting,
+    choice,
+    port,
+    positive,
+)
 from livelaban.drivers.live import LiveDriver, close_sockets
 from livelaban.drivers.qtm_session import QtmSession
 
@@ -78,6 +87,7 @@ class QtmDriver(LiveDriver):
         "version": Option(_version, "1.22", "RT protocol version sent in the Version command"),
         "timeout_ms": Option(positive, 2000.0, "how long connecting and each handshake reply may take"),
         "performer": Option(str, "0", "performer id of the stream's frames"),
+        "allow": Option(AllowList.parse, None, "UDP: " + ALLOW_HELP + "; default: the QTM host only"),
     }
 
     def __init__(
@@ -93,10 +103,11 @@ class QtmDriver(LiveDriver):
         version: str = "1.22",
         timeout_ms: float = 2000.0,
         performer: str = "0",
+        allow: AllowList | str | None = None,
     ) -> None:
         given = {"transport": transport, "udp_port": udp_port, "frequency": frequency, "components": components,
                  "watchdog_ms": watchdog_ms, "queue": queue, "version": version, "timeout_ms": timeout_ms,
-                 "performer": performer}
+                 "performer": performer, "allow": allow}
         o = self.check_options(given)  # the same checks as the URL options, for direct construction too
         super().__init__(queue_size=o["queue"], watchdog_ms=o["watchdog_ms"], thread_name="livelaban-qtm")
         host, sep, port_text = target.strip().rpartition(":")
@@ -121,6 +132,8 @@ class QtmDriver(LiveDriver):
         self.streams = self.session.streams
         self.counters.update({k: 0 for k in self.session.counters if k not in self.counters})
         self.counters["foreign"] = 0
+        # UDP data is taken from the QTM host only, or from the hosts of allow= (QTM on another interface)
+        self.allow = o["allow"].resolve("qtm") if o["allow"] is not None else AllowList((self.host,)).resolve("qtm")
         self.last_event: qp.Event | int | None = None
         self.qtm_version: str | None = None
         self._tcp: socket.socket | None = None
@@ -250,7 +263,7 @@ class QtmDriver(LiveDriver):
             except (BlockingIOError, InterruptedError):
                 return
             now = time.monotonic()
-            if addr[0] != self.host:
+            if addr[0] not in self.allow:
                 self.counters["foreign"] += 1
                 continue
             try:

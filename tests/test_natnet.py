@@ -1180,3 +1180,35 @@ def test_pcap_reader_classic_pcap_and_bad_files(tmp_path, capture):
         read_udp(_need_data() / "connect_packet_v3.bin")
     with pytest.raises(FormatError):
         read_udp(tmp_path / "missing.pcapng")
+
+
+def _second_host() -> socket.socket:
+    """A UDP socket on 127.0.0.2: another host than the peer's 127.0.0.1, as the driver sees it."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind(("127.0.0.2", 0))
+    except OSError as exc:
+        sock.close()
+        pytest.skip(f"cannot bind 127.0.0.2 (loopback has no second address here): {exc}")
+    return sock
+
+
+@pytest.mark.parametrize("allow", [None, "127.0.0.1", "localhost", "127.0.0.0/31"])
+def test_allow_takes_datagrams_from_the_named_hosts_only(peer, capture, allow):
+    """The capture's frames 0..99 from Motive (127.0.0.1) and 100..199 from another host (127.0.0.2): with allow=
+    naming Motive's host the others are counted as foreign and never become frames; by default all are taken."""
+    raws = capture_frames(capture)
+    opts = {} if allow is None else {"allow": allow}
+    with _second_host() as other, open_driver(_unicast(peer, **opts)) as drv:
+        peer.send(raws[:100], rate_hz=2000.0, to=drv.data_address)
+        assert len(read_frames(drv, 100)) == 100
+        for raw in raws[100:200]:
+            other.sendto(raw, drv.data_address)
+            time.sleep(0.0005)
+        later = read_frames(drv, 100, timeout_s=1.0 if allow else 5.0)
+        if allow is None:
+            assert [f.index for f in later] == list(range(162734 + 100, 162734 + 200))
+            assert drv.counters["foreign"] == 0
+        else:
+            assert later == [] and drv.counters["foreign"] == 100 and drv.counters["frames"] == 100
+            assert drv.counters["malformed"] == 0

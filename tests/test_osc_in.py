@@ -974,3 +974,31 @@ def test_record_writes_a_markers_form_stream_to_c3d(tmp_path):
     assert rec.rate_hz == pytest.approx(60.0, rel=1e-3) and rec.first_frame >= 1000
     for i in range(rec.n_frames):
         np.testing.assert_allclose(rec.positions[i], _moving_pose(rec.first_frame + i), rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("form", ["vmc", "markers"])
+def test_allow_takes_datagrams_from_the_named_hosts_only(form):
+    """Frames from 127.0.0.1 and from another host (127.0.0.2); allow=127.0.0.1 counts the other's as foreign."""
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        other.bind(("127.0.0.2", 0))
+    except OSError as exc:
+        other.close()
+        pytest.skip(f"cannot bind 127.0.0.2 (loopback has no second address here): {exc}")
+    ours = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    with other, ours, open_driver(f"osc://127.0.0.1:0?format={form}&allow=127.0.0.1&performer=p") as drv:
+        for k in range(10):
+            if form == "vmc":
+                dgrams = _vmc_datagrams(t=k / 60)
+            else:
+                dgrams = [_marker("p", "A", k, 0, 0), _close("p", k)]
+            _send_raw(drv, dgrams, other if k % 2 else ours)  # odd frames from the other host
+        frames = read_frames(drv, 10, timeout_s=1.0)
+        assert len(frames) == 5 and drv.counters["malformed"] == 0
+        if form == "markers":
+            assert [f.index for f in frames] == [0, 2, 4, 6, 8]
+        else:
+            assert [f.t_s for f in frames] == [float(np.float32(k / 60)) for k in (0, 2, 4, 6, 8)]  # OSC float32
+        assert drv.counters["foreign"] == 5 * len(dgrams)
+    with pytest.raises(ConfigError, match="allow="):
+        open_driver("osc://127.0.0.1:0?allow=10.0.0.0/33")

@@ -717,3 +717,23 @@ def test_slow_consumer_overflow_drops_oldest(serve, script):
             frames = read_frames(drv, 8, timeout_s=1.0)
             assert [f.index for f in frames] == script.numbers[-8:]
             assert drv.counters["overflow"] == script.n_frames - 8
+
+
+def test_allow_names_the_hosts_whose_udp_datagrams_are_taken(serve):
+    """allow= replaces the default (the QTM host only): with allow=127.0.0.2 the server's own datagrams from
+    127.0.0.1 are foreign, and a data packet from 127.0.0.2 is a frame."""
+    script = srv.make_script(n_frames=30, n_markers=6)
+    relayed = srv.data_packet(script.numbers[-1] + 100, 0, [srv.component_3d(1, np.ones((6, 3), np.float32) * 1000.0,
+                                                                               np.zeros(6, np.float32))])
+    with serve(script, speed=0.5) as server, _foreign_socket() as relay:
+        with open_driver(_url(server, transport="udp", allow="127.0.0.2")) as drv:
+            # every data packet, and the no-more-data packet that follows them over UDP
+            assert wait_until(lambda: drv.counters["foreign"] == script.n_frames + 1, timeout_s=5.0)
+            assert drv.read(0.05) is None and drv.counters["frames"] == 0
+            foreign = drv.counters["foreign"]
+            relay.sendto(relayed, ("127.0.0.1", drv.udp_address[1]))
+            (frame,) = read_frames(drv, 1)
+            assert frame.index == script.numbers[-1] + 100 and np.all(frame.positions == 1.0)
+            assert drv.counters["foreign"] == foreign and drv.counters["malformed"] == 0
+    with pytest.raises(ConfigError, match="allow="):
+        open_driver(_url(server, transport="udp", allow="no host!"))
