@@ -287,7 +287,8 @@ def _cmd_record(args: argparse.Namespace) -> int:
     journal = Path(args.journal) if args.journal else journal_path(args.output)
     # Ctrl-C, a service manager's SIGTERM and a closed terminal's SIGHUP all end the take the same way: the
     # loop stops at its next poll and the C3D is written from what was received.
-    stopped, previous = _stop_on_signals((signal.SIGINT, signal.SIGTERM, signal.SIGHUP))
+    signums = [signal.SIGINT, signal.SIGTERM] + ([signal.SIGHUP] if hasattr(signal, "SIGHUP") else [])  # no HUP on Windows
+    stopped, previous = _stop_on_signals(signums)
     try:
         with _cpu_latency(args.cpu_latency_us), open_driver(args.url) as driver, JournalWriter(journal) as jw:
             try:

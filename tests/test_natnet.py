@@ -23,7 +23,7 @@ from livelaban.drivers.natnet_session import NatNetSession
 from livelaban.errors import ConfigError, DriverError, EndOfStream
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from drivertools import read_frames, wait_until  # noqa: E402
+from drivertools import read_frames, second_host_socket, wait_until  # noqa: E402
 from natnet_peer import MotivePeer, capture_frames, defs_and_info  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "natnet" / "test_data"
@@ -1182,24 +1182,13 @@ def test_pcap_reader_classic_pcap_and_bad_files(tmp_path, capture):
         read_udp(tmp_path / "missing.pcapng")
 
 
-def _second_host() -> socket.socket:
-    """A UDP socket on 127.0.0.2: another host than the peer's 127.0.0.1, as the driver sees it."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind(("127.0.0.2", 0))
-    except OSError as exc:
-        sock.close()
-        pytest.skip(f"cannot bind 127.0.0.2 (loopback has no second address here): {exc}")
-    return sock
-
-
 @pytest.mark.parametrize("allow", [None, "127.0.0.1", "localhost", "127.0.0.0/31"])
 def test_allow_takes_datagrams_from_the_named_hosts_only(peer, capture, allow):
     """The capture's frames 0..99 from Motive (127.0.0.1) and 100..199 from another host (127.0.0.2): with allow=
     naming Motive's host the others are counted as foreign and never become frames; by default all are taken."""
     raws = capture_frames(capture)
     opts = {} if allow is None else {"allow": allow}
-    with _second_host() as other, open_driver(_unicast(peer, **opts)) as drv:
+    with second_host_socket() as other, open_driver(_unicast(peer, **opts)) as drv:
         peer.send(raws[:100], rate_hz=2000.0, to=drv.data_address)
         assert len(read_frames(drv, 100)) == 100
         for raw in raws[100:200]:

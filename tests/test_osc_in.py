@@ -36,7 +36,7 @@ from livelaban.capture.markers import MarkerMap
 from livelaban.errors import ConfigError, DriverError, EndOfStream
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from drivertools import read_frames, wait_until  # noqa: E402
+from drivertools import read_frames, second_host_socket, wait_until  # noqa: E402
 
 S = math.sqrt(0.5)
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
@@ -979,12 +979,7 @@ def test_record_writes_a_markers_form_stream_to_c3d(tmp_path):
 @pytest.mark.parametrize("form", ["vmc", "markers"])
 def test_allow_takes_datagrams_from_the_named_hosts_only(form):
     """Frames from 127.0.0.1 and from another host (127.0.0.2); allow=127.0.0.1 counts the other's as foreign."""
-    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        other.bind(("127.0.0.2", 0))
-    except OSError as exc:
-        other.close()
-        pytest.skip(f"cannot bind 127.0.0.2 (loopback has no second address here): {exc}")
+    other = second_host_socket()
     ours = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     with other, ours, open_driver(f"osc://127.0.0.1:0?format={form}&allow=127.0.0.1&performer=p") as drv:
         for k in range(10):

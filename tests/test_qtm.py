@@ -21,7 +21,7 @@ from livelaban.errors import ConfigError, DriverError, EndOfStream
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import qtm_server as srv  # noqa: E402  (the test server lives beside the tests)
-from drivertools import read_frames, wait_until  # noqa: E402
+from drivertools import read_frames, second_host_socket, wait_until  # noqa: E402
 
 qtm_rt = pytest.importorskip("qtm_rt")
 from qtm_rt.packet import QRTPacket, RTheader  # noqa: E402
@@ -532,24 +532,13 @@ def test_fault_framed_garbage_and_truncated_packets_are_counted_and_skipped(serv
             assert drv.counters["reconnects"] == 0 and drv.counters["dropped"] == 0
 
 
-def _foreign_socket() -> socket.socket:
-    """A UDP socket on another loopback address than the server's 127.0.0.1: another host, as the driver sees it."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind(("127.0.0.2", 0))
-    except OSError as exc:
-        sock.close()
-        pytest.skip(f"cannot bind 127.0.0.2 (loopback has no second address here): {exc}")
-    return sock
-
-
 def test_udp_datagrams_from_another_host_are_counted_as_foreign_and_ignored(serve):
     """Valid data packets with the stream's own frame numbers (and zeros for positions), and garbage, sent to the
     driver's UDP port from another address while QTM streams: counted as foreign, never a frame, no other count."""
     script = srv.make_script(n_frames=60, n_markers=6)
     fakes = [srv.data_packet(n, 0, [srv.component_3d(1, np.zeros((6, 3), np.float32), np.zeros(6, np.float32))])
              for n in script.numbers[10:40]] + [b"\xff" * 16, b""]
-    with serve(script, speed=0.5) as server, _foreign_socket() as foreign:  # 100 frames/s: 0.6 s of stream
+    with serve(script, speed=0.5) as server, second_host_socket() as foreign:  # 100 frames/s: 0.6 s of stream
         with open_driver(_url(server, transport="udp")) as drv:
             first = read_frames(drv, 5)
             for d in fakes:
@@ -725,7 +714,7 @@ def test_allow_names_the_hosts_whose_udp_datagrams_are_taken(serve):
     script = srv.make_script(n_frames=30, n_markers=6)
     relayed = srv.data_packet(script.numbers[-1] + 100, 0, [srv.component_3d(1, np.ones((6, 3), np.float32) * 1000.0,
                                                                                np.zeros(6, np.float32))])
-    with serve(script, speed=0.5) as server, _foreign_socket() as relay:
+    with serve(script, speed=0.5) as server, second_host_socket() as relay:
         with open_driver(_url(server, transport="udp", allow="127.0.0.2")) as drv:
             # every data packet, and the no-more-data packet that follows them over UDP
             assert wait_until(lambda: drv.counters["foreign"] == script.n_frames + 1, timeout_s=5.0)
