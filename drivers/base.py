@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib.metadata
 import ipaddress
 import math
+import socket
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -17,7 +18,7 @@ from typing import Any, ClassVar
 from urllib.parse import parse_qsl, unquote
 
 from livelaban.capture.frame import Frame, StreamInfo
-from livelaban.errors import DriverError, EndOfStream
+from livelaban.errors import ConfigError, DriverError, EndOfStream, LivelabanError
 
 ENTRY_POINT_GROUP = "livelaban.drivers"
 
@@ -29,6 +30,36 @@ class Option:
     parse: Callable[[str], Any]
     default: Any
     help: str
+
+
+def bad_setting(where: str, problem: str) -> ConfigError:
+    """The one error of every driver parameter check: a `ConfigError` saying where (a scheme, a decoder) and what.
+
+    Examples:
+        >>> raise bad_setting("polhemus", "model must be one of ('liberty', 'fastrak'), got 'x'")
+        Traceback (most recent call last):
+        ...
+        livelaban.errors.ConfigError: polhemus: model must be one of ('liberty', 'fastrak'), got 'x'
+    """
+    return ConfigError(f"{where}: {problem}")
+
+
+def optional_import(module: str, package: str, extra: str | None, purpose: str) -> Any:
+    """`importlib.import_module(module)`, imported late as drivers import their hardware or file libraries; an
+    `ImportError` becomes a `LivelabanError` naming what to install: the extra (``livelaban[EXTRA]``), else the
+    package itself (a dependency that went missing).
+
+    Examples:
+        >>> optional_import("no_such_module_here", "nosuch", "pcap", "reading captures")
+        Traceback (most recent call last):
+        ...
+        livelaban.errors.LivelabanError: reading captures needs nosuch: pip install 'livelaban[pcap]' (No module named 'no_such_module_here')
+    """
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        how = f"pip install 'livelaban[{extra}]'" if extra else f"pip install {package}"
+        raise LivelabanError(f"{purpose} needs {package}: {how} ({exc})") from exc
 
 
 # URL option parsers: text in, value out, a `ValueError` that shows the text otherwise (`Driver.parse_options`
@@ -127,6 +158,69 @@ def ipv4(text: str) -> str:
         raise ValueError(f"not an IPv4 address: {text!r}") from None
 
 
+class AllowList:
+    """The ``allow=`` option of the listening drivers: the hosts whose datagrams are taken (the rest are counted as
+    ``foreign`` and dropped). Items, comma-separated: IPv4 addresses, networks (``10.0.0.0/24``) or host names,
+    resolved to all their IPv4 addresses when the driver opens (`resolve`).
+
+    Examples:
+        >>> allow = AllowList.parse("127.0.0.1, 10.1.0.0/16").resolve("osc")
+        >>> "127.0.0.1" in allow, "10.1.2.3" in allow, "10.2.0.1" in allow
+        (True, True, False)
+    """
+
+    def __init__(self, items: tuple[str, ...]) -> None:
+        self.items = items
+        self._hosts: frozenset[str] = frozenset()
+        self._networks: tuple[ipaddress.IPv4Network, ...] = ()
+
+    @classmethod
+    def parse(cls, text: str) -> AllowList:
+        items = tuple(t.strip() for t in text.split(",") if t.strip())
+        if not items:
+            raise ValueError("names no host")
+        for item in items:
+            if "/" in item:
+                try:
+                    ipaddress.IPv4Network(item, strict=False)
+                except ValueError:
+                    raise ValueError(f"not an IPv4 network: {item!r}") from None
+            elif not all(part.isalnum() or part == "" for part in item.replace("-", "").replace("_", "").split(".")):
+                raise ValueError(f"not a host name or IPv4 address: {item!r}")
+        return cls(items)
+
+    def resolve(self, scheme: str) -> AllowList:
+        """Resolve the host names (a name that does not resolve is a `DriverError`); returns self."""
+        hosts, networks = set(), []
+        for item in self.items:
+            if "/" in item:
+                networks.append(ipaddress.IPv4Network(item, strict=False))
+                continue
+            try:
+                hosts.update(info[4][0] for info in socket.getaddrinfo(item, None, socket.AF_INET))
+            except OSError as exc:
+                raise DriverError(f"{scheme}: allow={item!r} does not resolve: {exc}") from None
+        self._hosts, self._networks = frozenset(hosts), tuple(networks)
+        return self
+
+    def __contains__(self, host: str) -> bool:
+        if host in self._hosts:
+            return True
+        if not self._networks:
+            return False
+        address = ipaddress.IPv4Address(host)
+        return any(address in net for net in self._networks)
+
+    def __str__(self) -> str:  # the option's text: `Driver.check_options` parses it again
+        return ",".join(self.items)
+
+    def __repr__(self) -> str:
+        return f"AllowList({str(self)!r})"
+
+
+ALLOW_HELP = "take datagrams only from these hosts (names, IPv4 addresses, networks a.b.c.d/n; comma-separated)"
+
+
 class Driver(ABC):
     """A source of `Frame`s: iterate it, or call `read()` with a timeout; `close()` it when done.
 
@@ -146,7 +240,7 @@ class Driver(ABC):
 
     @classmethod
     def parse_options(cls, given: dict[str, str]) -> dict[str, Any]:
-        """Apply defaults and parse the URL's options; an unknown or malformed option raises `DriverError`."""
+        """Apply defaults and parse the URL's options; an unknown or malformed option raises `ConfigError`."""
         cls._refuse_unknown(given)
         out = {}
         for name, opt in cls.options.items():
@@ -159,14 +253,14 @@ class Driver(ABC):
     @classmethod
     def option_values(cls, given: dict[str, Any]) -> dict[str, Any]:
         """Keyword arguments of a constructor (values as `parse_options` gives them) with the defaults of the
-        options not given; an unknown name raises `DriverError`."""
+        options not given; an unknown name raises `ConfigError`."""
         cls._refuse_unknown(given)
         return {name: given.get(name, opt.default) for name, opt in cls.options.items()}
 
     @classmethod
     def check_options(cls, given: dict[str, Any]) -> dict[str, Any]:
         """Constructor arguments checked as their URL text would be: ``str(value)`` parsed, None kept as None
-        (so that a driver built directly refuses what its URL would refuse); a bad value raises `DriverError`."""
+        (so that a driver built directly refuses what its URL would refuse); a bad value raises `ConfigError`."""
         return {name: None if value is None else cls._parse_option(name, str(value), value)
                 for name, value in given.items()}
 
@@ -174,9 +268,7 @@ class Driver(ABC):
     def _refuse_unknown(cls, given: dict[str, Any]) -> None:
         unknown = sorted(set(given) - set(cls.options))
         if unknown:
-            raise DriverError(
-                f"{cls.scheme}: unknown option {unknown[0]!r}; known options: {sorted(cls.options)}"
-            )
+            raise bad_setting(cls.scheme, f"unknown option {unknown[0]!r}; known options: {sorted(cls.options)}")
 
     @classmethod
     def _parse_option(cls, name: str, text: str, given: Any = None) -> Any:
@@ -185,7 +277,7 @@ class Driver(ABC):
             return cls.options[name].parse(text)
         except (TypeError, ValueError) as exc:
             shown = text if given is None else given
-            raise DriverError(f"{cls.scheme}: option {name}={shown!r}: {exc}") from None
+            raise bad_setting(cls.scheme, f"option {name}={shown!r}: {exc}") from None
 
     @abstractmethod
     def read(self, timeout_s: float | None = None) -> Frame | None:
@@ -214,18 +306,18 @@ class Driver(ABC):
 def parse_url(url: str) -> tuple[str, str, dict[str, str]]:
     """Split ``scheme:target?k=v&...`` (or ``scheme://target?...``) into its scheme, target and options."""
     if ":" not in url:
-        raise DriverError(f"not a driver URL (no scheme): {url!r}; expected e.g. 'replay:take.c3d'")
+        raise ConfigError(f"not a driver URL (no scheme): {url!r}; expected e.g. 'replay:take.c3d'")
     scheme, rest = url.split(":", 1)
     scheme = scheme.strip().lower()
     if not scheme.isidentifier():
-        raise DriverError(f"not a driver URL (bad scheme {scheme!r}): {url!r}")
+        raise ConfigError(f"not a driver URL (bad scheme {scheme!r}): {url!r}")
     if rest.startswith("//"):
         rest = rest[2:]
     target, _, query = rest.partition("?")
     options: dict[str, str] = {}
     for key, value in parse_qsl(query, keep_blank_values=True, strict_parsing=False):
         if key in options:
-            raise DriverError(f"option {key!r} given twice in {url!r}")
+            raise ConfigError(f"option {key!r} given twice in {url!r}")
         options[key] = value
     return scheme, unquote(target), options
 
@@ -240,7 +332,7 @@ def driver_class(scheme: str) -> type[Driver]:
     """Load the class registered for `scheme`, or raise `DriverError` naming the installed schemes."""
     eps = installed_drivers()
     if scheme not in eps:
-        raise DriverError(f"unknown driver scheme {scheme!r}; installed: {sorted(eps)}")
+        raise ConfigError(f"unknown driver scheme {scheme!r}; installed: {sorted(eps)}")
     try:
         cls = eps[scheme].load()
     except ImportError as exc:

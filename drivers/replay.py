@@ -30,7 +30,7 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
-from livelaban.drivers.base import Driver, Option, non_negative, parse_bool
+from livelaban.drivers.base import Driver, Option, bad_setting, non_negative, parse_bool
 
 from livelaban.capture.frame import UP_AXES, Frame, Recording, StreamInfo
 from livelaban.errors import DriverError, EndOfStream
@@ -111,12 +111,12 @@ class ReplayDriver(Driver):
     ) -> None:
         super().__init__()
         if not speed >= 0 or math.isinf(speed):
-            raise DriverError(f"replay: speed must be a finite number >= 0, got {speed!r}")
+            raise bad_setting('replay', f"speed must be a finite number >= 0, got {speed!r}")
         if start_s is not None and end_s is not None and end_s <= start_s:
-            raise DriverError(f"replay: end_s={end_s!r} must be after start_s={start_s!r}")
+            raise bad_setting('replay', f"end_s={end_s!r} must be after start_s={start_s!r}")
         if recording is None:
             if not target:
-                raise DriverError("replay: no file given; use replay:PATH, e.g. replay:take.c3d")
+                raise bad_setting('replay', "no file given; use replay:PATH, e.g. replay:take.c3d")
             from livelaban.drivers.formats import read_recording
 
             recording = read_recording(Path(target), skeleton=skeleton, units=units)
@@ -147,7 +147,7 @@ class ReplayDriver(Driver):
         groups = split_performers(rec.marker_names, performer or DEFAULT_PERFORMER)
         if performer is not None:
             if performer not in groups:
-                raise DriverError(f"replay: no performer {performer!r} in {rec.source!r}; it has {sorted(groups)}")
+                raise bad_setting('replay', f"no performer {performer!r} in {rec.source!r}; it has {sorted(groups)}")
             groups = {performer: groups[performer]}
         self._groups: list[tuple[str, np.ndarray | None, int]] = []
         for who, idx in groups.items():
@@ -203,77 +203,3 @@ class ReplayDriver(Driver):
     def _release(self, frame: Frame) -> Frame:
         self.counters["frames"] += 1
         return frame
-
-
-def record_stream(
-    driver: Driver,
-    *,
-    performer: str | None = None,
-    duration_s: float | None = None,
-    n_frames: int | None = None,
-    poll_s: float = 0.1,
-) -> Recording:
-    """Collect one performer's frames from any driver into a `Recording` (the inverse of replay).
-
-    Frames are placed at their own index, so frames the source dropped stay as NaN rows between first and last.
-    Stops at the end of the stream, after `duration_s` of wall clock, after `n_frames` frames of the performer, or
-    at Ctrl-C (KeyboardInterrupt while waiting for a frame), keeping what was collected.
-    Marker names carry the performer as a C3D subject prefix (``Derrick:LWRA``) unless it is the default "0".
-
-    Raises:
-        DriverError: several performers and none chosen, the chosen one never appears, or no frame arrived.
-    """
-    if duration_s is not None and not duration_s > 0:
-        raise DriverError(f"record: duration_s must be > 0, got {duration_s!r}")
-    if n_frames is not None and n_frames < 1:
-        raise DriverError(f"record: n_frames must be >= 1, got {n_frames!r}")
-    t0 = time.monotonic()
-    rows: dict[int, np.ndarray] = {}
-    times: dict[int, float] = {}
-    who = performer
-    while n_frames is None or len(rows) < n_frames:
-        timeout = poll_s
-        if duration_s is not None:
-            left = duration_s - (time.monotonic() - t0)
-            if left <= 0:
-                break
-            timeout = min(poll_s, left)
-        try:
-            frame = driver.read(timeout)
-        except (EndOfStream, KeyboardInterrupt):  # Ctrl-C ends a recording and keeps what was collected
-            break
-        if frame is None:
-            continue
-        if who is None:
-            if len(driver.streams) > 1:
-                raise DriverError(f"record: the stream has performers {sorted(driver.streams)}; choose one")
-            who = frame.performer
-        if frame.performer != who:
-            continue
-        rows[frame.index] = np.array(frame.positions, dtype=np.float32)
-        times[frame.index] = frame.t_s
-    if not rows:
-        known = sorted(driver.streams)
-        what = f"performer {who!r}" if who is not None else "any performer"
-        raise DriverError(f"record: no frame of {what} arrived (the stream has {known})")
-    info = driver.streams[who]
-    first, last = min(rows), max(rows)
-    positions = np.full((last - first + 1, info.n_markers, 3), np.nan, dtype=np.float32)
-    for index, pos in rows.items():
-        positions[index - first] = pos
-    rate_hz = info.rate_hz
-    if not rate_hz > 0:  # a source without a nominal rate: take it from the frames' own times
-        idx = np.array(sorted(times))
-        t = np.array([times[i] for i in idx])
-        steps = np.diff(t) / np.diff(idx) if len(idx) > 1 else np.array([])
-        steps = steps[steps > 0]
-        if not len(steps):
-            raise DriverError(f"record: the source states no rate and its frame times give none ({len(rows)} frames)")
-        # The mean period of the ordinary steps: a median would take the most common step, which for times in
-        # whole milliseconds is not the period (240 Hz: 4 ms steps with every sixth 5 ms, the median 250 Hz).
-        # Steps more than twice or under half the median (a pause, a clock jump) are left out.
-        median = np.median(steps)
-        rate_hz = float(1.0 / steps[(steps >= 0.5 * median) & (steps <= 2.0 * median)].mean())
-    names = info.marker_names if who == DEFAULT_PERFORMER else tuple(f"{who}:{n}" for n in info.marker_names)
-    meta = {"performer": who, "n_recorded": len(rows), "n_gaps": positions.shape[0] - len(rows)}
-    return Recording(names, positions, rate_hz, first, info.up_axis, info.source, None, meta)

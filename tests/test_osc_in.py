@@ -10,21 +10,20 @@ import time
 
 import numpy as np
 import pytest
-from drivertools import read_frames, wait_until
+from drivertools import read_frames, second_host_socket, wait_until
 from livelaban.drivers.base import open_driver
+from livelaban.drivers.osc_codec import PacketLayout, split_packet
 from livelaban.drivers.osc_in import MarkerAssembler, OscInDriver
-from livelaban.drivers.vmc import (
+from livelaban.drivers.vmc import VmcAssembler
+from livelaban.drivers.vmc_skeleton import (
     BONE_INDEX,
     HUMAN_BONES,
     PARENTS,
     TOPOLOGICAL,
-    PacketLayout,
-    VmcAssembler,
     forward_kinematics,
     forward_kinematics_rows,
     quat_mul,
     quat_rotate,
-    split_packet,
     unit_quaternion,
 )
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
@@ -33,7 +32,7 @@ from pythonosc.udp_client import SimpleUDPClient
 from scipy.spatial.transform import Rotation
 
 from livelaban.capture.markers import MarkerMap
-from livelaban.errors import DriverError, EndOfStream
+from livelaban.errors import ConfigError, DriverError, EndOfStream
 
 S = math.sqrt(0.5)
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
@@ -891,15 +890,15 @@ def test_slow_consumer_overflow_drops_oldest(vmc_driver):
 
 
 def test_options_and_url_errors():
-    with pytest.raises(DriverError, match="unknown option 'rate'"):
+    with pytest.raises(ConfigError, match="unknown option 'rate'"):
         open_driver("osc://127.0.0.1:0?rate=30")
-    with pytest.raises(DriverError, match="format"):
+    with pytest.raises(ConfigError, match="format"):
         open_driver("osc://127.0.0.1:0?format=json")
-    with pytest.raises(DriverError, match="bad port"):
+    with pytest.raises(ConfigError, match="bad port"):
         open_driver("osc://127.0.0.1:70000")
-    with pytest.raises(DriverError, match="units= applies to format=markers only"):
+    with pytest.raises(ConfigError, match="units= applies to format=markers only"):
         open_driver("osc://127.0.0.1:0?units=mm")
-    with pytest.raises(DriverError, match="queue"):
+    with pytest.raises(ConfigError, match="queue"):
         open_driver("osc://127.0.0.1:0?queue=0")
     with pytest.raises(DriverError, match="cannot open"):
         with open_driver("osc://127.0.0.1:0") as taken:
@@ -971,3 +970,26 @@ def test_record_writes_a_markers_form_stream_to_c3d(tmp_path):
     assert rec.rate_hz == pytest.approx(60.0, rel=1e-3) and rec.first_frame >= 1000
     for i in range(rec.n_frames):
         np.testing.assert_allclose(rec.positions[i], _moving_pose(rec.first_frame + i), rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("form", ["vmc", "markers"])
+def test_allow_takes_datagrams_from_the_named_hosts_only(form):
+    """Frames from 127.0.0.1 and from another host (127.0.0.2); allow=127.0.0.1 counts the other's as foreign."""
+    other = second_host_socket()
+    ours = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    with other, ours, open_driver(f"osc://127.0.0.1:0?format={form}&allow=127.0.0.1&performer=p") as drv:
+        for k in range(10):
+            if form == "vmc":
+                dgrams = _vmc_datagrams(t=k / 60)
+            else:
+                dgrams = [_marker("p", "A", k, 0, 0), _close("p", k)]
+            _send_raw(drv, dgrams, other if k % 2 else ours)  # odd frames from the other host
+        frames = read_frames(drv, 10, timeout_s=1.0)
+        assert len(frames) == 5 and drv.counters["malformed"] == 0
+        if form == "markers":
+            assert [f.index for f in frames] == [0, 2, 4, 6, 8]
+        else:
+            assert [f.t_s for f in frames] == [float(np.float32(k / 60)) for k in (0, 2, 4, 6, 8)]  # OSC float32
+        assert drv.counters["foreign"] == 5 * len(dgrams)
+    with pytest.raises(ConfigError, match="allow="):
+        open_driver("osc://127.0.0.1:0?allow=10.0.0.0/33")

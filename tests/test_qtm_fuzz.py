@@ -10,7 +10,7 @@ import qtm_server as srv
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from livelaban.drivers import qtm_protocol as qp
-from livelaban.drivers.qtm import QtmSession
+from livelaban.drivers.qtm_session import QtmSession
 
 from livelaban.errors import DriverError
 

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 import serial
 from emulators import PolhemusCore, PtyPair
-from livelaban.drivers.serial_trackers import PolhemusSession, SerialLink
+from livelaban.drivers.serial_trackers import SerialLink
+from livelaban.drivers.tracker_sessions import PolhemusSession
 
 needs_socat = pytest.mark.skipif(shutil.which("socat") is None, reason="socat is not installed (apt-get install socat)")
 
