@@ -38,16 +38,6 @@ def _settings(args: argparse.Namespace):
     return Config(), None
 
 
-def _source_url(source: str, *, speed0: bool) -> str:
-    """A driver URL as given, or a file path turned into a replay URL (as fast as possible for offline work)."""
-    from livelaban.drivers.base import installed_drivers
-
-    scheme = source.split(":", 1)[0].lower() if ":" in source else ""
-    if scheme in installed_drivers():
-        return source
-    return f"replay:{source}?speed=0" if speed0 else f"replay:{source}"
-
-
 def _cpu_latency(max_us: int | None):
     """The CPU latency request for a live run (docs/drivers.md, "Latency"), or a no-op context when none is
     asked; whether it holds is said on stderr, and a request the machine refuses does not stop the run."""
@@ -65,16 +55,10 @@ def _cpu_latency(max_us: int | None):
 
 def _segment_run(args: argparse.Namespace, *, keep_trace: bool = False):
     """Run a recording through the whole pipeline as fast as it goes; return (pipeline, events, cfg)."""
-    from livelaban.drivers.base import open_driver
-    from livelaban.pipeline import Pipeline
-    from livelaban.wiring import chain_factory, load_model
+    from livelaban.wiring import load_model, run_offline, source_url
 
     cfg, _ = _settings(args)
-    model = load_model(cfg)
-    with open_driver(_source_url(args.file, speed0=True)) as driver:
-        pipe = Pipeline(driver, chain_factory(cfg, model, keep_trace=keep_trace), [], status_interval_s=1e9,
-                        strict=True)
-        events = pipe.run()
+    pipe, events = run_offline(source_url(args.file, speed0=True), cfg, load_model(cfg), keep_trace=keep_trace)
     return pipe, events, cfg
 
 
@@ -123,45 +107,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_events(events: list, out, fmt: str) -> None:
-    import csv
-    import json
-    from dataclasses import asdict
-
-    from livelaban.output.events import Boundary, Segment
-
-    finals = [e for e in events if isinstance(e, Boundary) and e.status == "final"]
-    segments = [e for e in events if isinstance(e, Segment)]
-    if fmt == "json":
-        def clean(d):
-            return {k: (None if isinstance(v, float) and v != v else v) for k, v in d.items()}
-
-        doc = {
-            "boundaries": [clean(asdict(b)) for b in finals],
-            "segments": [clean({**asdict(s), "effort": [None if x != x else x for x in s.effort]}) for s in segments],
-        }
-        json.dump(doc, out, indent=1)
-        out.write("\n")
-        return
-    w = csv.writer(out)
-    w.writerow(["kind", "performer", "frame", "t_s", "strength", "decided_at", "end_frame", "t_end_s",
-                "space", "time", "weight", "flow"])
-    for b in finals:
-        w.writerow(["boundary", b.performer, b.frame, f"{b.t_s:.4f}", f"{b.strength:.4f}", b.decided_at,
-                    "", "", "", "", "", ""])
-    for sg in segments:
-        w.writerow(["segment", sg.performer, sg.start, f"{sg.t_start_s:.4f}", "", sg.decided_at, sg.end,
-                    f"{sg.t_end_s:.4f}", *(f"{x:.4f}" for x in sg.effort)])
-
-
 def _cmd_segment(args: argparse.Namespace) -> int:
+    from livelaban.output.document import write_events
+
     pipe, events, _ = _segment_run(args)
     fmt = args.format or ("json" if args.output and args.output.endswith(".json") else "csv")
     if args.output:
         with open(args.output, "w", newline="") as out:
-            _write_events(events, out, fmt)
+            write_events(events, out, fmt)
     else:
-        _write_events(events, sys.stdout, fmt)
+        write_events(events, sys.stdout, fmt)
     return 0
 
 

@@ -13,10 +13,15 @@ from livelaban.config import Config
 from livelaban.errors import ConfigError
 
 
-def load_model(cfg: Config):
+def load_model(cfg: Config, data: bytes | None = None, *, source: str = "<bytes>"):
+    """The Effort model that `cfg` names (model.path, else the shipped one), or the model serialised in
+    `data` (a batch worker's copy of the bytes its parent read), checked against the settings."""
     from livelaban.effort.model import EffortModel
 
-    model = EffortModel.load(cfg.model.path or None, threads=cfg.model.threads)
+    if data is None:
+        model = EffortModel.load(cfg.model.path or None, threads=cfg.model.threads)
+    else:
+        model = EffortModel(data, threads=cfg.model.threads, source=source)
     if abs(model.rate_hz - cfg.resample.rate_hz) > 1e-9:
         raise ConfigError(
             f"resample.rate_hz: {cfg.resample.rate_hz:g} Hz, but the model {model.source} was trained at "
@@ -79,6 +84,29 @@ def chain_factory(cfg: Config, model, *, keep_trace: bool = False):
         return Chain(info, mm, rs, nm, seg)
 
     return make_chain
+
+
+def source_url(source: str, *, speed0: bool) -> str:
+    """A driver URL as given, or a file path turned into a replay URL (as fast as possible for offline work)."""
+    from livelaban.drivers.base import installed_drivers
+
+    scheme = source.split(":", 1)[0].lower() if ":" in source else ""
+    if scheme in installed_drivers():
+        return source
+    return f"replay:{source}?speed=0" if speed0 else f"replay:{source}"
+
+
+def run_offline(url: str, cfg: Config, model, *, keep_trace: bool = False):
+    """Run the stream at `url` through the whole pipeline as fast as it goes, no sinks; return (pipeline,
+    events). Strict: a performer whose markers fit no preset ends the run with that error."""
+    from livelaban.drivers.base import open_driver
+    from livelaban.pipeline import Pipeline
+
+    with open_driver(url) as driver:
+        pipe = Pipeline(driver, chain_factory(cfg, model, keep_trace=keep_trace), [], status_interval_s=1e9,
+                        strict=True)
+        events = pipe.run()
+    return pipe, events
 
 
 def resolve_url(url: str, base: Path | None) -> str:

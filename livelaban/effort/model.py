@@ -95,22 +95,25 @@ class EffortModel:
         self._check_io()
         self._check_features()
 
-    @classmethod
-    def load(cls, path: str | Path | None = None, *, threads: int = 1) -> EffortModel:
-        """Load the model at `path`, or the shipped `livelaban/models/effort.onnx` when None."""
+    @staticmethod
+    def read_bytes(path: str | Path | None = None) -> tuple[bytes, str]:
+        """The serialised model at `path` (the shipped one when None) and the name `load` gives it."""
         if path is None or str(path) == "":
             ref = resources.files("livelaban") / "models" / "effort.onnx"
             source = "livelaban/models/effort.onnx (shipped)"
             try:
-                data = ref.read_bytes()
+                return ref.read_bytes(), source
             except OSError as exc:
                 raise ModelError(f"the shipped model {source} is missing: {exc.strerror}") from None
-        else:
-            source = str(path)
-            try:
-                data = Path(path).read_bytes()
-            except OSError as exc:
-                raise ModelError(f"cannot read model {source!r}: {exc.strerror}") from None
+        try:
+            return Path(path).read_bytes(), str(path)
+        except OSError as exc:
+            raise ModelError(f"cannot read model {str(path)!r}: {exc.strerror}") from None
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, *, threads: int = 1) -> EffortModel:
+        """Load the model at `path`, or the shipped `livelaban/models/effort.onnx` when None."""
+        data, source = cls.read_bytes(path)
         return cls(data, threads=threads, source=source)
 
     @classmethod
