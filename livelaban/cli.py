@@ -120,6 +120,16 @@ def _cmd_segment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from livelaban.batch import run_batch
+
+    cfg, _ = _settings(args)
+    report = run_batch(args.inputs, args.output, cfg, jobs=args.jobs, ray=args.ray, truth_dir=args.truth_dir,
+                       progress=not args.no_progress)
+    print(f"livelaban: {report.describe()}", file=sys.stderr)
+    return 1 if report.count("failed") else 0
+
+
 def read_truth(path: str, *, rate_hz: float = 30.0) -> list[int]:
     """True boundaries from a CSV with a `frame` column (model frames) or a `t_s` column (seconds)."""
     import csv
@@ -278,6 +288,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=["csv", "json"], help="default: from the output's extension, else csv")
     p.add_argument("--config", help="settings file")
     p.set_defaults(func=_cmd_segment)
+
+    p = sub.add_parser("batch", help="segment every recording of files, folders or globs into OUTDIR (JSON per "
+                                     "file, summary.csv) on a process pool or on Ray; a rerun skips what is done")
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="recordings, folders (recursive) or globs")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="the folder for outputs and summary")
+    p.add_argument("--jobs", type=int, help="worker processes, or Ray actors (default: the CPU count)")
+    p.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
+                   help="run on Ray: alone, a local Ray; --ray=auto or --ray=ray://HOST:10001 joins a cluster")
+    p.add_argument("--config", help="settings file")
+    p.add_argument("--truth-dir", help="true boundaries per file (NAME.boundaries.csv or NAME.csv): eval scores")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(func=_cmd_batch)
 
     p = sub.add_parser("eval", help="boundary error, F1 and latency of a recording against true boundaries")
     p.add_argument("file", help="a recording (or a driver URL)")
