@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import multiprocessing
 from collections import Counter, deque
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
@@ -45,7 +45,7 @@ class PoolBackend:
                 else:
                     queue.appendleft(job)
 
-    def _drain(self, queue: deque[Job]) -> Iterator[JobResult]:
+    def _drain(self, queue: deque[Job]) -> Generator[JobResult, None, list[Job]]:
         """Run the queue on one pool until it is empty or the pool breaks; return the jobs lost in flight."""
         ctx = multiprocessing.get_context("spawn")
         pool = ProcessPoolExecutor(max_workers=min(self.workers, len(queue)), mp_context=ctx,

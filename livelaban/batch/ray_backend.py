@@ -1,7 +1,7 @@
 """The cluster backend: the same jobs on Ray actors, one model session per actor, results as they finish.
 
-`address` None starts a local Ray (``num_cpus`` = the worker count) and shuts it down at the end; "auto" or
-``ray://host:10001`` joins a running cluster, left running. A Ray already initialised by the caller (a test,
+`address` None starts a new local Ray (``num_cpus`` = the worker count) and shuts it down at the end; "auto"
+(the cluster this machine is a node of) or ``ray://host:10001`` (Ray Client) joins a running one, left running. A Ray already initialised by the caller (a test,
 a notebook) is used as it is. The model's bytes are put in the object store once and every actor builds its
 session from that one object. Each actor runs one file at a time; an actor that dies is one failed row and
 is replaced. Paths are read where the actor runs: on a cluster of several machines the archive must be on a
@@ -57,8 +57,8 @@ class RayBackend:
         ray = _ray()
         started = not ray.is_initialized()
         if started:
-            local = self.address is None
-            ray.init(address=self.address, num_cpus=self.workers if local else None,
+            local = self.address is None  # "local": a new Ray here, never one found through RAY_ADDRESS
+            ray.init(address="local" if local else self.address, num_cpus=self.workers if local else None,
                      include_dashboard=False, log_to_driver=False, configure_logging=False)
         try:
             yield from self._dispatch(ray, jobs)
