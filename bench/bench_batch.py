@@ -7,8 +7,10 @@ folder of symlinks to real recordings (the shipped demo, CMU 86_01 with its skel
 Every run starts from an empty OUTDIR (nothing cached) and is timed on the wall clock from `run_batch`'s
 call to its return: worker start-up and model loading count, as a user waits for them. For Ray, the local
 Ray is started by the bench before the clock starts (as on a cluster that is already up); its start-up is
-printed on its own. With `--rounds N` the backends take turns N times and the best round of each is kept.
-The load average before and after is printed: on a machine shared with other work the figures are low.
+printed on its own. With `--rounds N` the backends take turns N times (in reverse order every other round, so that a drift of
+the machine's load evens out) and the best round of each is kept. The load average before and after, and
+the mean of the 1-minute load at the start and end of each kept run (`load`), are printed: on a machine
+shared with other work the figures are low, and a speed-up is only meaningful between runs of equal load.
 No assertions: the numbers are for the reader.
 """
 
@@ -55,12 +57,13 @@ def make_archive(folder: Path, copies: int) -> int:
 def measure(archive: Path, work: Path, label: str, **kwargs) -> dict:
     out = work / label.replace(" ", "_")
     shutil.rmtree(out, ignore_errors=True)
+    load = os.getloadavg()[0]
     t0 = time.perf_counter()
     report = run_batch([str(archive)], out, Config(), progress=False, **kwargs)
     wall = time.perf_counter() - t0
     total = report.rows[-1]
     return {"label": label, "wall_s": wall, "files": report.count("ok"), "failed": report.count("failed"),
-            "rec_min": total["duration_s"] / 60.0, "cpu_s": total["seconds"]}
+            "rec_min": total["duration_s"] / 60.0, "load": (load + os.getloadavg()[0]) / 2}
 
 
 def main() -> None:
@@ -82,26 +85,29 @@ def main() -> None:
         print(f"archive: {n} files ({args.copies} links to each of {n // args.copies} recordings)")
         best: dict[str, dict] = {}
         ray_start_s: list[float] = []
-        for _ in range(args.rounds):
-            results = [measure(archive, work, "pool 1", jobs=1), measure(archive, work, "pool 2", jobs=2)]
-            if ray is not None:  # up only for its own run, so that its idle daemons do not slow the pool's
-                t0 = time.perf_counter()
-                ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-                ray_start_s.append(time.perf_counter() - t0)
-                try:
-                    results.append(measure(archive, work, "ray 2", jobs=2, ray=""))
-                finally:
-                    ray.shutdown()
-            for r in results:
-                if r["label"] not in best or r["wall_s"] < best[r["label"]]["wall_s"]:
-                    best[r["label"]] = r
+        for k in range(args.rounds):
+            order = ["pool 1", "pool 2", "ray 2"] if ray is not None else ["pool 1", "pool 2"]
+            for label in order if k % 2 == 0 else order[::-1]:  # alternate, so that a load drift evens out
+                if label != "ray 2":
+                    r = measure(archive, work, label, jobs=int(label[-1]))
+                else:  # up only for its own run, so that its idle daemons do not slow the pool's
+                    t0 = time.perf_counter()
+                    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+                    ray_start_s.append(time.perf_counter() - t0)
+                    try:
+                        r = measure(archive, work, label, jobs=2, ray="")
+                    finally:
+                        ray.shutdown()
+                print(f"  round {k + 1}: {label}: {r['wall_s']:.1f} s (load {r['load']:.1f})", flush=True)
+                if label not in best or r["wall_s"] < best[label]["wall_s"]:
+                    best[label] = r
     base = best["pool 1"]["wall_s"]
     print(f"\n{'backend':<8} {'files':>5} {'failed':>6} {'rec. min':>8} {'wall s':>7} {'files/min':>9} "
-          f"{'rec. min/min':>12} {'speed-up':>8}")
+          f"{'rec. min/min':>12} {'speed-up':>8} {'load':>5}")
     for r in best.values():
         minutes = r["wall_s"] / 60.0
         print(f"{r['label']:<8} {r['files']:>5} {r['failed']:>6} {r['rec_min']:>8.2f} {r['wall_s']:>7.1f} "
-              f"{r['files'] / minutes:>9.1f} {r['rec_min'] / minutes:>12.2f} {base / r['wall_s']:>7.2f}x")
+              f"{r['files'] / minutes:>9.1f} {r['rec_min'] / minutes:>12.2f} {base / r['wall_s']:>7.2f}x {r['load']:>5.1f}")
     if ray_start_s:
         print(f"(local Ray start-up, before its clock: {min(ray_start_s):.1f} s)")
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")

@@ -263,7 +263,27 @@ def test_a_missing_input_is_a_failed_row_and_ray_needs_its_address_spelled(tmp_p
     report = run_batch([str(tmp_path / "gone.c3d")], tmp_path / "out", Config(), jobs=1, progress=False)
     row = _rows(report)["gone.c3d"]
     assert row["status"] == "failed" and "No such file" in row["error"]
+    assert main(["batch", str(tmp_path / "gone.c3d"), "-o", str(tmp_path / "out"), "--no-progress"]) == 1
+    assert "0 segmented, 0 already done, 1 failed" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="--ray=ADDRESS"):
         run_batch([str(tmp_path)], tmp_path / "out", Config(), ray=str(tmp_path), progress=False)
     with pytest.raises(ConfigError, match="--jobs must be >= 1"):
         run_batch([str(tmp_path)], tmp_path / "out", Config(), jobs=0, progress=False)
+
+
+def test_progress_shows_files_failed_and_rate_and_runs_without_tqdm(monkeypatch, capsys):
+    from livelaban.batch.job import JobResult
+    from livelaban.batch.runner import Progress
+
+    pytest.importorskip("tqdm")
+    bar = Progress(3, 1, 300, enabled=True)
+    bar.update(Job("/a.c3d", "a.c3d", "0", 100), JobResult("a.c3d", True, frames=500))
+    bar.update(Job("/b.c3d", "b.c3d", "0", 100), JobResult("b.c3d", False, error="bad"))
+    bar.close()
+    err = capsys.readouterr().err
+    assert "3/3 files" in err and "1 failed" in err and "frames/s" in err and "s left" in err
+    monkeypatch.setitem(sys.modules, "tqdm", None)  # tqdm not installed: no bar, the batch goes on
+    quiet = Progress(1, 0, 1, enabled=True)
+    quiet.update(Job("/a.c3d", "a.c3d", "0", 1), JobResult("a.c3d", True, frames=5))
+    quiet.close()
+    assert quiet.bar is None and capsys.readouterr().err == "" and quiet.frames == 5

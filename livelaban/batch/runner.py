@@ -45,10 +45,9 @@ class BatchReport:
         return sum(r["status"] == status for r in self.rows if r["file"] != TOTAL)
 
     def describe(self) -> str:
-        total = self.rows[-1]
         return (f"{self.count('ok')} segmented, {self.count('cached')} already done, {self.count('failed')} "
-                f"failed; {total['duration_s'] / 60:.1f} recorded minutes in {self.wall_s:.1f} s on "
-                f"{self.backend}; summary in {', '.join(str(p) for p in self.written)}")
+                f"failed ({self.rows[-1]['duration_s'] / 60:.1f} recorded minutes in all) in {self.wall_s:.1f} s "
+                f"on {self.backend}; summary in {', '.join(str(p) for p in self.written)}")
 
 
 class Progress:
@@ -69,8 +68,8 @@ class Progress:
         self.todo_bytes, self.done_bytes, self.frames, self.failed = todo_bytes, 0, 0, 0
         self.t0 = time.monotonic()
 
-    def update(self, job: Job | None, result: JobResult) -> None:
-        self.done_bytes += job.size if job is not None else 0
+    def update(self, job: Job, result: JobResult) -> None:
+        self.done_bytes += job.size
         self.frames += result.frames
         self.failed += not result.ok
         if self.bar is None:
