@@ -11,6 +11,9 @@ printed on its own. With `--rounds N` the backends take turns N times (in revers
 the machine's load evens out) and the best round of each is kept. The load average before and after, and
 the mean of the 1-minute load at the start and end of each kept run (`load`), are printed: on a machine
 shared with other work the figures are low, and a speed-up is only meaningful between runs of equal load.
+For the pool, the CPU seconds its workers used (`getrusage` of the reaped children) and that over the wall
+time, `cores got`: the share of the machine the scheduler gave the batch (Ray's workers are not children
+of this process, so it has no such column).
 No assertions: the numbers are for the reader.
 """
 
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import tempfile
 import time
@@ -58,12 +62,16 @@ def measure(archive: Path, work: Path, label: str, **kwargs) -> dict:
     out = work / label.replace(" ", "_")
     shutil.rmtree(out, ignore_errors=True)
     load = os.getloadavg()[0]
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     report = run_batch([str(archive)], out, Config(), progress=False, **kwargs)
     wall = time.perf_counter() - t0
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # the pool's workers, reaped at its shutdown
+    cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
     total = report.rows[-1]
     return {"label": label, "wall_s": wall, "files": report.count("ok"), "failed": report.count("failed"),
-            "rec_min": total["duration_s"] / 60.0, "load": (load + os.getloadavg()[0]) / 2}
+            "rec_min": total["duration_s"] / 60.0, "load": (load + os.getloadavg()[0]) / 2,
+            "cpu_s": cpu if "ray" not in kwargs else None}
 
 
 def main() -> None:
@@ -103,11 +111,12 @@ def main() -> None:
                     best[label] = r
     base = best["pool 1"]["wall_s"]
     print(f"\n{'backend':<8} {'files':>5} {'failed':>6} {'rec. min':>8} {'wall s':>7} {'files/min':>9} "
-          f"{'rec. min/min':>12} {'speed-up':>8} {'load':>5}")
+          f"{'rec. min/min':>12} {'speed-up':>8} {'load':>5} {'worker CPU s':>12} {'cores got':>9}")
     for r in best.values():
         minutes = r["wall_s"] / 60.0
         print(f"{r['label']:<8} {r['files']:>5} {r['failed']:>6} {r['rec_min']:>8.2f} {r['wall_s']:>7.1f} "
-              f"{r['files'] / minutes:>9.1f} {r['rec_min'] / minutes:>12.2f} {base / r['wall_s']:>7.2f}x {r['load']:>5.1f}")
+              f"{r['files'] / minutes:>9.1f} {r['rec_min'] / minutes:>12.2f} {base / r['wall_s']:>7.2f}x {r['load']:>5.1f} "
+              + (f"{r['cpu_s']:>12.1f} {r['cpu_s'] / r['wall_s']:>9.2f}" if r["cpu_s"] is not None else f"{'-':>12} {'-':>9}"))
     if ray_start_s:
         print(f"(local Ray start-up, before its clock: {min(ray_start_s):.1f} s)")
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")

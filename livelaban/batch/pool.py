@@ -9,7 +9,9 @@ deaths is a failed row.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import os
 from collections import Counter, deque
 from collections.abc import Generator, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -19,6 +21,21 @@ from livelaban.batch.job import Job, JobResult, init_worker, worker_job
 from livelaban.config import Config
 
 MAX_ATTEMPTS = 2
+# One BLAS thread per worker, as Ray gives its workers: N workers on N cores, not N × the cores' threads.
+# A variable the user has set is left as it is.
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_thread_children():
+    """The environment the pool's workers are spawned with (the parent's own libraries are loaded already)."""
+    added = [k for k in THREAD_VARIABLES if k not in os.environ]
+    os.environ.update({k: "1" for k in added})
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
 
 
 class PoolBackend:
@@ -52,11 +69,17 @@ class PoolBackend:
                                    initializer=init_worker, initargs=self.initargs)
         inflight: dict[Future, Job] = {}
         lost: list[Job] = []
+
+        def fill() -> None:
+            while queue and len(inflight) < 2 * self.workers:
+                job = queue.popleft()
+                inflight[pool.submit(worker_job, job)] = job
+
+        with _one_thread_children():  # a worker is spawned at each of the first submissions
+            fill()
         try:
             while queue or inflight:
-                while queue and len(inflight) < 2 * self.workers:
-                    job = queue.popleft()
-                    inflight[pool.submit(worker_job, job)] = job
+                fill()
                 done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                 for fut in done:
                     job = inflight.pop(fut)

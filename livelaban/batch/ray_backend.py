@@ -45,6 +45,7 @@ class RayBackend:
                  model_source: str) -> None:
         self.address, self.workers = address, workers
         self.cfg, self.model_data, self.model_source = cfg, model_data, model_source
+        self.ray = _ray()  # not installed: said before any file is looked at
 
     def describe(self) -> str:
         where = f"the Ray cluster at {self.address}" if self.address else "a local Ray"
@@ -54,7 +55,7 @@ class RayBackend:
         """Every job's result, in the order they finish."""
         if not jobs:
             return
-        ray = _ray()
+        ray = self.ray
         started = not ray.is_initialized()
         if started:
             local = self.address is None  # "local": a new Ray here, never one found through RAY_ADDRESS
@@ -83,7 +84,8 @@ class RayBackend:
             while queue and idle:
                 actor, job = idle.pop(), queue.popleft()
                 inflight[actor.work.remote(job)] = (job, actor)
-            ready, _ = ray.wait(list(inflight), num_returns=1)
+            # with a timeout, so that Ctrl-C is seen: a wait without one blocks signals until a result comes
+            ready, _ = ray.wait(list(inflight), num_returns=1, timeout=0.5)
             for ref in ready:
                 job, actor = inflight.pop(ref)
                 try:
