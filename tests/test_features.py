@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from livelaban.effort import features as F
+from livelaban.effort.features import batch
 from livelaban.errors import BadFrame, LivelabanError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -226,7 +227,7 @@ def test_batch_in_chunks_equals_one_pass(synthetic, monkeypatch):
     s = e - rng.integers(10, 111, 300).clip(max=e - 7)
     sel = np.arange(1, F.N_FEATURES, 4)
     whole = F.batch_features(synthetic, s, e, select=sel)
-    monkeypatch.setattr(F, "_BATCH_CHUNK", 64)
+    monkeypatch.setattr(batch, "_BATCH_CHUNK", 64)
     np.testing.assert_array_equal(F.batch_features(synthetic, s, e, select=sel), whole)
 
 
