@@ -23,16 +23,9 @@ import numpy as np
 
 from livelaban.capture.frame import Recording
 from livelaban.errors import LivelabanError
-from livelaban.train.corpus import (
-    BODY_TO_WORLD,
-    FPS,
-    PRIMITIVES,
-    Performer,
-    _plan,
-    _pose,
-    _yaw_matrix,
-    sample_performer,
-)
+from livelaban.train.body import Performer, sample_performer
+from livelaban.train.corpus import BODY_TO_WORLD, _yaw_matrix
+from livelaban.train.stroke import FPS, PRIMITIVES, _plan, _pose
 
 # The Plug-in-Gait upper-body names the session carries: sternum = mean(CLAV, STRN), wrist = mean(RWRA, RWRB).
 MARKER_NAMES = ("C7", "CLAV", "STRN", "RSHO", "RELB", "RWRA", "RWRB", "LSHO", "LELB", "LWRA", "LWRB")
