@@ -6,14 +6,12 @@ import pytest
 from livelaban.cli import main
 from livelaban.effort.model import EffortModel
 from livelaban.train.mlp import MLP, init_mlp
-from livelaban.train.pipeline import (
-    QUICK,
-    TrainSettings,
+from livelaban.train.pipeline import QUICK, TrainSettings, split_performers
+from livelaban.train.selection import (
     balanced_accuracy,
     hidden_size,
     pca_components,
     select_factor,
-    split_performers,
 )
 
 

@@ -38,7 +38,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from livelaban import __version__
+from livelaban.effort.features import feature_names as all_feature_names
 from livelaban.output.events import FACTORS
+from livelaban.train.extras import require
 from livelaban.train.mlp import MLP, init_mlp
 
 CLASSES = ("indulging", "neutral", "condensing")
@@ -148,11 +151,7 @@ def build_ensemble(
     `feature_index` holds the columns' indices into `features.feature_names()`; metadata carries it, the
     names, the shifts, the model rate, seed, version, accuracy figures, factors and classes.
     """
-    import onnx
-    from onnx import TensorProto, helper, numpy_helper
-
-    from livelaban import __version__
-
+    onnx = require("onnx")
     shifts = np.asarray(shifts, dtype=np.int64)
     feature_index = np.asarray(feature_index, dtype=np.int64)
     n_feat = len(feature_names)
@@ -163,167 +162,9 @@ def build_ensemble(
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; known: {LAYOUTS}")
     _check(factors, n_feat, shifts)
-    n_var = len(shifts)
-
-    nodes: list = []
-    inits: list = []
-
-    def const(name: str, arr: np.ndarray, dtype=np.float32) -> str:
-        inits.append(numpy_helper.from_array(np.ascontiguousarray(arr, dtype=dtype), name))
-        return name
-
-    def node(op: str, inputs: list[str], out: str, **attrs) -> str:
-        nodes.append(helper.make_node(op, inputs, [out], name=out, **attrs))
-        return out
-
-    axis1 = const("axis1", np.array([1]), np.int64)
-
-    def variant_nets(name: str, xg: str, w1: np.ndarray, b1: np.ndarray, fm: FactorModel) -> str:
-        """A factor's N nets on its inputs xg [B, N, D]: sigmoid layers, summed over N, as [B, 1, 3]."""
-        xt = node("Transpose", [xg], f"{name}_xt", perm=[1, 0, 2])  # [N, B, D]
-        a1 = node("MatMul", [xt, const(f"{name}_w1", w1)], f"{name}_a1")
-        h = node("Sigmoid", [node("Add", [a1, const(f"{name}_b1", b1[:, None, :])], f"{name}_a1b")], f"{name}_h")
-        a2 = node("MatMul", [h, const(f"{name}_w2", fm.nets.w2)], f"{name}_a2")
-        y = node("Sigmoid", [node("Add", [a2, const(f"{name}_b2", fm.nets.b2[:, None, :])], f"{name}_a2b")], f"{name}_y")
-        s = node("ReduceSum", [y, const(f"{name}_ax0", np.array([0]), np.int64)], f"{name}_s", keepdims=0)
-        return node("Unsqueeze", [s, axis1], f"{name}_su")
-
-    if layout == "slices":
-        parts = []
-        for name, fm in zip(FACTORS, factors):
-            lo, hi = int(fm.columns.min()), int(fm.columns.max()) + 1
-            fw1, b1 = fm.folded()
-            w1 = np.zeros((n_var, hi - lo, fw1.shape[2]))
-            np.add.at(w1, (slice(None), fm.columns - lo), fw1)
-            xg = node(
-                "Slice",
-                ["X", const(f"{name}_lo", np.array([lo]), np.int64), const(f"{name}_hi", np.array([hi]), np.int64),
-                 const(f"{name}_ax", np.array([2]), np.int64)],
-                f"{name}_x",
-            )
-            parts.append(variant_nets(name, xg, w1, b1, fm))
-        nodes.append(helper.make_node("Concat", parts, ["S"], name="S", axis=1))
-    elif layout == "branches" or layout == "pca_first":
-        parts = []
-        for g, (name, fm) in enumerate(zip(FACTORS, factors)):
-            xg = node("Gather", ["X", const(f"{name}_cols", fm.columns, np.int64)], f"{name}_x", axis=2)
-            if layout == "pca_first":
-                pre = fm.components / fm.scale[:, None]  # [D, P]
-                shift = -(fm.mean / fm.scale) @ fm.components
-                zp = node("MatMul", [xg, const(f"{name}_pca", pre)], f"{name}_zp")
-                xg = node("Add", [zp, const(f"{name}_pcab", shift)], f"{name}_z")
-                w1, b1 = fm.nets.w1, fm.nets.b1
-            else:
-                w1, b1 = fm.folded()
-            parts.append(variant_nets(name, xg, w1, b1, fm))
-        nodes.append(helper.make_node("Concat", parts, ["S"], name="S", axis=1))
-    elif layout == "padded":
-        d_max = max(len(fm.columns) for fm in factors)
-        h_max = max(fm.nets.n_hidden for fm in factors)
-        g = len(factors)
-        cols = np.zeros((g, d_max), np.int64)
-        w1 = np.zeros((g, n_var, d_max, h_max))
-        b1 = np.zeros((g, n_var, 1, h_max))
-        w2 = np.zeros((g, n_var, h_max, 3))
-        b2 = np.zeros((g, n_var, 1, 3))
-        for i, fm in enumerate(factors):
-            d, hh = len(fm.columns), fm.nets.n_hidden
-            fw1, fb1 = fm.folded()
-            cols[i, :d] = fm.columns
-            w1[i, :, :d, :hh] = fw1
-            b1[i, :, 0, :hh] = fb1
-            w2[i, :, :hh] = fm.nets.w2
-            b2[i, :, 0] = fm.nets.b2
-        xg = node("Gather", ["X", const("cols", cols, np.int64)], "xg", axis=2)  # [B, N, G, D]
-        xt = node("Transpose", [xg], "xt", perm=[2, 1, 0, 3])  # [G, N, B, D]
-        h = node("Sigmoid", [node("Add", [node("MatMul", [xt, const("w1", w1)], "a1"), const("b1", b1)], "a1b")], "h")
-        y = node("Sigmoid", [node("Add", [node("MatMul", [h, const("w2", w2)], "a2"), const("b2", b2)], "a2b")], "y")
-        s = node("ReduceSum", [y, axis1], "s", keepdims=0)  # [G, B, 3]
-        node("Transpose", [s], "S", perm=[1, 0, 2])
-    elif layout == "projected":
-        # X [M, F] -> Z [M, sum P]: the feature rows projected once (standardisation and PCA of every factor).
-        pw, pb, poff = projection(factors, n_feat)
-        node("Add", [node("MatMul", ["X", const("proj_w", pw)], "zp"), const("proj_b", pb)], "Z")
-        # ZG [B, N, sum P] (gathered projected rows) -> S [B, 4, 3]: the variant nets only, as one MatMul with
-        # a block-diagonal W1 [N, sum P, sum H] (a per-factor Slice of ZG's last axis costs more than the zeros).
-        hs = [fm.nets.n_hidden for fm in factors]
-        hoff = np.concatenate([[0], np.cumsum(hs)])
-        w1 = np.zeros((n_var, poff[-1], hoff[-1]))
-        b1 = np.zeros((n_var, 1, hoff[-1]))
-        w2 = np.zeros((n_var, hoff[-1], 3 * len(factors)))
-        b2 = np.zeros((n_var, 1, 3 * len(factors)))
-        for i, fm in enumerate(factors):
-            w1[:, poff[i] : poff[i + 1], hoff[i] : hoff[i + 1]] = fm.nets.w1
-            b1[:, 0, hoff[i] : hoff[i + 1]] = fm.nets.b1
-            w2[:, hoff[i] : hoff[i + 1], 3 * i : 3 * i + 3] = fm.nets.w2
-            b2[:, 0, 3 * i : 3 * i + 3] = fm.nets.b2
-        zt = node("Transpose", ["ZG"], "zgt", perm=[1, 0, 2])  # [N, B, sum P]
-        h = node("Sigmoid", [node("Add", [node("MatMul", [zt, const("w1", w1)], "a1"), const("b1", b1)], "a1b")], "h")
-        y = node("Sigmoid", [node("Add", [node("MatMul", [h, const("w2", w2)], "a2"), const("b2", b2)], "a2b")], "y")
-        s_ = node("ReduceSum", [y, const("ax0", np.array([0]), np.int64)], "s", keepdims=0)  # [B, 12]
-        node("Reshape", [s_, const("shape_out", np.array([0, len(factors), 3]), np.int64)], "S")
-    elif layout == "hidden":
-        # X [M, F] -> A [M, N, sum H]: the projection, then each factor's first layer for all N variants at once.
-        pw, pb, poff = projection(factors, n_feat)
-        z = node("Add", [node("MatMul", ["X", const("proj_w", pw)], "zp"), const("proj_b", pb)], "z")
-        hs = [fm.nets.n_hidden for fm in factors]
-        hoff = np.concatenate([[0], np.cumsum(hs)])
-        parts = []
-        for i, (name, fm) in enumerate(zip(FACTORS, factors)):
-            zf = node("Slice", [z, const(f"{name}_plo", np.array([poff[i]]), np.int64),
-                                const(f"{name}_phi", np.array([poff[i + 1]]), np.int64), axis1], f"{name}_z")
-            w = np.transpose(fm.nets.w1, (1, 0, 2)).reshape(fm.nets.n_inputs, n_var * hs[i])  # [P, N * H]
-            a = node("MatMul", [zf, const(f"{name}_w1", w)], f"{name}_a")
-            parts.append(node("Reshape", [a, const(f"{name}_ashape", np.array([0, n_var, hs[i]]), np.int64)],
-                              f"{name}_a3"))
-        b1 = np.concatenate([fm.nets.b1 for fm in factors], axis=1)  # [N, sum H]
-        cat = node("Concat", parts, "a_cat", axis=2) if len(parts) > 1 else parts[0]
-        node("Add", [cat, const("b1", b1)], "A")
-        # AG [B, N, sum H] -> S [B, 4, 3]: sigmoid, the block-diagonal second layer, sigmoid, sum over N.
-        w2 = np.zeros((n_var, hoff[-1], 3 * len(factors)))
-        b2 = np.zeros((n_var, 1, 3 * len(factors)))
-        for i, fm in enumerate(factors):
-            w2[:, hoff[i] : hoff[i + 1], 3 * i : 3 * i + 3] = fm.nets.w2
-            b2[:, 0, 3 * i : 3 * i + 3] = fm.nets.b2
-        h = node("Transpose", [node("Sigmoid", ["AG"], "h")], "ht", perm=[1, 0, 2])  # [N, B, sum H]
-        y = node("Sigmoid", [node("Add", [node("MatMul", [h, const("w2", w2)], "a2"), const("b2", b2)], "a2b")], "y")
-        s_ = node("ReduceSum", [y, const("ax0", np.array([0]), np.int64)], "s", keepdims=0)  # [B, 12]
-        node("Reshape", [s_, const("shape_out", np.array([0, len(factors), 3]), np.int64)], "S")
-    else:  # union
-        hs = [fm.nets.n_hidden for fm in factors]
-        off = np.concatenate([[0], np.cumsum(hs)])
-        w1 = np.zeros((n_var, n_feat, off[-1]))
-        b1 = np.zeros((n_var, 1, off[-1]))
-        w2 = np.zeros((n_var, off[-1], 3 * len(factors)))
-        b2 = np.zeros((n_var, 1, 3 * len(factors)))
-        for i, fm in enumerate(factors):
-            fw1, fb1 = fm.folded()
-            np.add.at(w1, (slice(None), fm.columns, slice(off[i], off[i + 1])), fw1)
-            b1[:, 0, off[i] : off[i + 1]] = fb1
-            w2[:, off[i] : off[i + 1], 3 * i : 3 * i + 3] = fm.nets.w2
-            b2[:, 0, 3 * i : 3 * i + 3] = fm.nets.b2
-        xt = node("Transpose", ["X"], "xt", perm=[1, 0, 2])  # [N, B, F]
-        h = node("Sigmoid", [node("Add", [node("MatMul", [xt, const("w1", w1)], "a1"), const("b1", b1)], "a1b")], "h")
-        y = node("Sigmoid", [node("Add", [node("MatMul", [h, const("w2", w2)], "a2"), const("b2", b2)], "a2b")], "y")
-        s = node("ReduceSum", [y, const("ax0", np.array([0]), np.int64)], "s", keepdims=0)  # [B, 12]
-        node("Reshape", [s, const("shape_out", np.array([0, len(factors), 3]), np.int64)], "S")
-
-    outputs = [helper.make_tensor_value_info("S", TensorProto.FLOAT, ["B", len(factors), 3])]
-    if layout == "projected":
-        n_proj = int(poff[-1])
-        inputs = [helper.make_tensor_value_info("X", TensorProto.FLOAT, ["M", n_feat]),
-                  helper.make_tensor_value_info("ZG", TensorProto.FLOAT, ["B", n_var, n_proj])]
-        outputs.insert(0, helper.make_tensor_value_info("Z", TensorProto.FLOAT, ["M", n_proj]))
-    elif layout == "hidden":
-        n_hid = int(hoff[-1])
-        inputs = [helper.make_tensor_value_info("X", TensorProto.FLOAT, ["M", n_feat]),
-                  helper.make_tensor_value_info("AG", TensorProto.FLOAT, ["B", n_var, n_hid])]
-        outputs.insert(0, helper.make_tensor_value_info("A", TensorProto.FLOAT, ["M", n_var, n_hid]))
-    else:
-        inputs = [helper.make_tensor_value_info("X", TensorProto.FLOAT, ["B", n_var, n_feat])]
-    graph = helper.make_graph(nodes, "livelaban_effort", inputs, outputs, initializer=inits)
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="livelaban")
-    model.ir_version = 8
+    g = _Graph(onnx)
+    inputs, outputs = _BUILDERS[layout](g, factors, len(shifts), n_feat)
+    model = g.model(inputs, outputs)
     meta = {
         "format": FORMAT_OF.get(layout, FORMAT_V1),
         "version": __version__,
@@ -343,6 +184,201 @@ def build_ensemble(
         entry.key, entry.value = key, json.dumps(value)
     onnx.checker.check_model(model)
     return model.SerializeToString()
+
+
+Spec = list[tuple[str, list]]  # (tensor name, dims) of a graph's inputs or outputs
+
+
+class _Graph:
+    """The nodes and initialisers of the graph being built, in the order they are added (the bytes follow it)."""
+
+    def __init__(self, onnx) -> None:
+        self.onnx = onnx
+        self.nodes: list = []
+        self.inits: list = []
+        self.axis1 = self.const("axis1", np.array([1]), np.int64)
+
+    def const(self, name: str, arr: np.ndarray, dtype=np.float32) -> str:
+        self.inits.append(self.onnx.numpy_helper.from_array(np.ascontiguousarray(arr, dtype=dtype), name))
+        return name
+
+    def node(self, op: str, inputs: list[str], out: str, **attrs) -> str:
+        self.nodes.append(self.onnx.helper.make_node(op, inputs, [out], name=out, **attrs))
+        return out
+
+    def layer(self, x: str, w: np.ndarray, b: np.ndarray, prefix: str, k: int, out: str) -> str:
+        """sigmoid(x @ w + b), its tensors named `{prefix}w{k}`, `{prefix}a{k}`, `{prefix}b{k}`, `{prefix}a{k}b`."""
+        a = self.node("MatMul", [x, self.const(f"{prefix}w{k}", w)], f"{prefix}a{k}")
+        return self.node("Sigmoid", [self.node("Add", [a, self.const(f"{prefix}b{k}", b)], f"{prefix}a{k}b")], out)
+
+    def sum_variants(self, y: str, n_factors: int) -> str:
+        """S [B, G, 3] from y [N, B, 3 G]: the sum over the N variants."""
+        s = self.node("ReduceSum", [y, self.const("ax0", np.array([0]), np.int64)], "s", keepdims=0)  # [B, 3 G]
+        return self.node("Reshape", [s, self.const("shape_out", np.array([0, n_factors, 3]), np.int64)], "S")
+
+    def variant_nets(self, name: str, xg: str, w1: np.ndarray, b1: np.ndarray, fm: FactorModel) -> str:
+        """A factor's N nets on its inputs xg [B, N, D]: sigmoid layers, summed over N, as [B, 1, 3]."""
+        xt = self.node("Transpose", [xg], f"{name}_xt", perm=[1, 0, 2])  # [N, B, D]
+        h = self.layer(xt, w1, b1[:, None, :], f"{name}_", 1, f"{name}_h")
+        y = self.layer(h, fm.nets.w2, fm.nets.b2[:, None, :], f"{name}_", 2, f"{name}_y")
+        s = self.node("ReduceSum", [y, self.const(f"{name}_ax0", np.array([0]), np.int64)], f"{name}_s", keepdims=0)
+        return self.node("Unsqueeze", [s, self.axis1], f"{name}_su")
+
+    def model(self, inputs: Spec, outputs: Spec):
+        helper, tp = self.onnx.helper, self.onnx.TensorProto.FLOAT
+        graph = helper.make_graph(
+            self.nodes, "livelaban_effort", [helper.make_tensor_value_info(n, tp, d) for n, d in inputs],
+            [helper.make_tensor_value_info(n, tp, d) for n, d in outputs], initializer=self.inits,
+        )
+        model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="livelaban")
+        model.ir_version = 8
+        return model
+
+
+def _one_input(n_var: int, n_feat: int) -> tuple[Spec, Spec]:
+    return [("X", ["B", n_var, n_feat])], [("S", ["B", len(FACTORS), 3])]
+
+
+def _second_layer(factors: list[FactorModel], n_var: int, hoff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The block-diagonal second layer of all factors: W2 [N, sum H, 3 G], b2 [N, 1, 3 G]."""
+    w2 = np.zeros((n_var, hoff[-1], 3 * len(factors)))
+    b2 = np.zeros((n_var, 1, 3 * len(factors)))
+    for i, fm in enumerate(factors):
+        w2[:, hoff[i] : hoff[i + 1], 3 * i : 3 * i + 3] = fm.nets.w2
+        b2[:, 0, 3 * i : 3 * i + 3] = fm.nets.b2
+    return w2, b2
+
+
+def _hidden_offsets(factors: list[FactorModel]) -> np.ndarray:
+    return np.concatenate([[0], np.cumsum([fm.nets.n_hidden for fm in factors])])
+
+
+def _slices(g: _Graph, factors: list[FactorModel], n_var: int, n_feat: int) -> tuple[Spec, Spec]:
+    parts = []
+    for name, fm in zip(FACTORS, factors):
+        lo, hi = int(fm.columns.min()), int(fm.columns.max()) + 1
+        fw1, b1 = fm.folded()
+        w1 = np.zeros((n_var, hi - lo, fw1.shape[2]))
+        np.add.at(w1, (slice(None), fm.columns - lo), fw1)
+        xg = g.node(
+            "Slice",
+            ["X", g.const(f"{name}_lo", np.array([lo]), np.int64), g.const(f"{name}_hi", np.array([hi]), np.int64),
+             g.const(f"{name}_ax", np.array([2]), np.int64)],
+            f"{name}_x",
+        )
+        parts.append(g.variant_nets(name, xg, w1, b1, fm))
+    g.nodes.append(g.onnx.helper.make_node("Concat", parts, ["S"], name="S", axis=1))
+    return _one_input(n_var, n_feat)
+
+
+def _branches(g: _Graph, factors: list[FactorModel], n_var: int, n_feat: int, *, pca_first: bool = False):
+    parts = []
+    for name, fm in zip(FACTORS, factors):
+        xg = g.node("Gather", ["X", g.const(f"{name}_cols", fm.columns, np.int64)], f"{name}_x", axis=2)
+        if pca_first:
+            pre = fm.components / fm.scale[:, None]  # [D, P]
+            shift = -(fm.mean / fm.scale) @ fm.components
+            zp = g.node("MatMul", [xg, g.const(f"{name}_pca", pre)], f"{name}_zp")
+            xg = g.node("Add", [zp, g.const(f"{name}_pcab", shift)], f"{name}_z")
+            w1, b1 = fm.nets.w1, fm.nets.b1
+        else:
+            w1, b1 = fm.folded()
+        parts.append(g.variant_nets(name, xg, w1, b1, fm))
+    g.nodes.append(g.onnx.helper.make_node("Concat", parts, ["S"], name="S", axis=1))
+    return _one_input(n_var, n_feat)
+
+
+def _pca_first(g: _Graph, factors: list[FactorModel], n_var: int, n_feat: int) -> tuple[Spec, Spec]:
+    return _branches(g, factors, n_var, n_feat, pca_first=True)
+
+
+def _padded(g: _Graph, factors: list[FactorModel], n_var: int, n_feat: int) -> tuple[Spec, Spec]:
+    d_max = max(len(fm.columns) for fm in factors)
+    h_max = max(fm.nets.n_hidden for fm in factors)
+    n_g = len(factors)
+    cols = np.zeros((n_g, d_max), np.int64)
+    w1 = np.zeros((n_g, n_var, d_max, h_max))
+    b1 = np.zeros((n_g, n_var, 1, h_max))
+    w2 = np.zeros((n_g, n_var, h_max, 3))
+    b2 = np.zeros((n_g, n_var, 1, 3))
+    for i, fm in enumerate(factors):
+        d, hh = len(fm.columns), fm.nets.n_hidden
+        fw1, fb1 = fm.folded()
+        cols[i, :d] = fm.columns
+        w1[i, :, :d, :hh] = fw1
+        b1[i, :, 0, :hh] = fb1
+        w2[i, :, :hh] = fm.nets.w2
+        b2[i, :, 0] = fm.nets.b2
+    xg = g.node("Gather", ["X", g.const("cols", cols, np.int64)], "xg", axis=2)  # [B, N, G, D]
+    xt = g.node("Transpose", [xg], "xt", perm=[2, 1, 0, 3])  # [G, N, B, D]
+    y = g.layer(g.layer(xt, w1, b1, "", 1, "h"), w2, b2, "", 2, "y")
+    s = g.node("ReduceSum", [y, g.axis1], "s", keepdims=0)  # [G, B, 3]
+    g.node("Transpose", [s], "S", perm=[1, 0, 2])
+    return _one_input(n_var, n_feat)
+
+
+def _projected(g: _Graph, factors: list[FactorModel], n_var: int, n_feat: int) -> tuple[Spec, Spec]:
+    # X [M, F] -> Z [M, sum P]: the feature rows projected once (standardisation and PCA of every factor).
+    pw, pb, poff = projection(factors, n_feat)
+    g.node("Add", [g.node("MatMul", ["X", g.const("proj_w", pw)], "zp"), g.const("proj_b", pb)], "Z")
+    # ZG [B, N, sum P] (gathered projected rows) -> S [B, 4, 3]: the variant nets only, as one MatMul with
+    # a block-diagonal W1 [N, sum P, sum H] (a per-factor Slice of ZG's last axis costs more than the zeros).
+    hoff = _hidden_offsets(factors)
+    w1 = np.zeros((n_var, poff[-1], hoff[-1]))
+    b1 = np.zeros((n_var, 1, hoff[-1]))
+    for i, fm in enumerate(factors):
+        w1[:, poff[i] : poff[i + 1], hoff[i] : hoff[i + 1]] = fm.nets.w1
+        b1[:, 0, hoff[i] : hoff[i + 1]] = fm.nets.b1
+    w2, b2 = _second_layer(factors, n_var, hoff)
+    zt = g.node("Transpose", ["ZG"], "zgt", perm=[1, 0, 2])  # [N, B, sum P]
+    g.sum_variants(g.layer(g.layer(zt, w1, b1, "", 1, "h"), w2, b2, "", 2, "y"), len(factors))
+    n_proj = int(poff[-1])
+    return ([("X", ["M", n_feat]), ("ZG", ["B", n_var, n_proj])],
+            [("Z", ["M", n_proj]), ("S", ["B", len(factors), 3])])  # fmt: skip
+
+
+def _hidden(g: _Graph, factors: list[FactorModel], n_var: int, n_feat: int) -> tuple[Spec, Spec]:
+    # X [M, F] -> A [M, N, sum H]: the projection, then each factor's first layer for all N variants at once.
+    pw, pb, poff = projection(factors, n_feat)
+    z = g.node("Add", [g.node("MatMul", ["X", g.const("proj_w", pw)], "zp"), g.const("proj_b", pb)], "z")
+    hoff = _hidden_offsets(factors)
+    parts = []
+    for i, (name, fm) in enumerate(zip(FACTORS, factors)):
+        zf = g.node("Slice", [z, g.const(f"{name}_plo", np.array([poff[i]]), np.int64),
+                              g.const(f"{name}_phi", np.array([poff[i + 1]]), np.int64), g.axis1], f"{name}_z")
+        hs = fm.nets.n_hidden
+        w = np.transpose(fm.nets.w1, (1, 0, 2)).reshape(fm.nets.n_inputs, n_var * hs)  # [P, N * H]
+        a = g.node("MatMul", [zf, g.const(f"{name}_w1", w)], f"{name}_a")
+        parts.append(g.node("Reshape", [a, g.const(f"{name}_ashape", np.array([0, n_var, hs]), np.int64)],
+                            f"{name}_a3"))
+    b1 = np.concatenate([fm.nets.b1 for fm in factors], axis=1)  # [N, sum H]
+    cat = g.node("Concat", parts, "a_cat", axis=2) if len(parts) > 1 else parts[0]
+    g.node("Add", [cat, g.const("b1", b1)], "A")
+    # AG [B, N, sum H] -> S [B, 4, 3]: sigmoid, the block-diagonal second layer, sigmoid, sum over N.
+    w2, b2 = _second_layer(factors, n_var, hoff)
+    h = g.node("Transpose", [g.node("Sigmoid", ["AG"], "h")], "ht", perm=[1, 0, 2])  # [N, B, sum H]
+    g.sum_variants(g.layer(h, w2, b2, "", 2, "y"), len(factors))
+    n_hid = int(hoff[-1])
+    return ([("X", ["M", n_feat]), ("AG", ["B", n_var, n_hid])],
+            [("A", ["M", n_var, n_hid]), ("S", ["B", len(factors), 3])])  # fmt: skip
+
+
+def _union(g: _Graph, factors: list[FactorModel], n_var: int, n_feat: int) -> tuple[Spec, Spec]:
+    off = _hidden_offsets(factors)
+    w1 = np.zeros((n_var, n_feat, off[-1]))
+    b1 = np.zeros((n_var, 1, off[-1]))
+    for i, fm in enumerate(factors):
+        fw1, fb1 = fm.folded()
+        np.add.at(w1, (slice(None), fm.columns, slice(off[i], off[i + 1])), fw1)
+        b1[:, 0, off[i] : off[i + 1]] = fb1
+    w2, b2 = _second_layer(factors, n_var, off)
+    xt = g.node("Transpose", ["X"], "xt", perm=[1, 0, 2])  # [N, B, F]
+    g.sum_variants(g.layer(g.layer(xt, w1, b1, "", 1, "h"), w2, b2, "", 2, "y"), len(factors))
+    return _one_input(n_var, n_feat)
+
+
+_BUILDERS = {"slices": _slices, "branches": _branches, "padded": _padded, "pca_first": _pca_first, "union": _union,
+             "projected": _projected, "hidden": _hidden}  # fmt: skip
 
 
 def tiny_factors(n_features: int, *, n_variants: int = 121, seed: int = 0) -> list[FactorModel]:
@@ -372,9 +408,7 @@ def tiny_ensemble(n_features: int, *, n_variants: int = 121, seed: int = 0, layo
     Its `feature_index` is a sorted random subset of `livelaban.effort.features.feature_names()`, so it loads in
     `EffortModel` like the shipped model; shifts are the grid [-r, r]^2 with (2r+1)^2 = `n_variants`.
     """
-    from livelaban.effort.features import feature_names
-
-    names = feature_names()
+    names = all_feature_names()
     if n_features > len(names):
         raise ValueError(f"n_features {n_features} > {len(names)} features")
     rng = np.random.default_rng(seed)

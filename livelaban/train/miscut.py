@@ -12,14 +12,16 @@ where a candidate with an end more than `gap` frames from every transition is mi
 from __future__ import annotations
 
 import numpy as np
+from scipy.stats import rankdata
+
+from livelaban.train.corpus import effort_level
+from livelaban.train.segments import segment_features
 
 MISCUT = -1  # the label of a mis-cut segment, for every factor
 
 
 def stroke_levels(strokes: list[dict]) -> np.ndarray:
     """Effort level per stroke and factor `[n, 4]`, as the corpus labels a take (`corpus.effort_level`)."""
-    from livelaban.train.corpus import effort_level
-
     eff = np.array([s["efforts"] for s in strokes], dtype=np.float64).reshape(-1, 4)
     return effort_level(eff).astype(np.int64)
 
@@ -60,8 +62,6 @@ def session_samples(
     the corpus's strokes; then `n_miscut` candidates per net, drawn uniformly over start and length, that
     have an end more than `gap` frames from every transition.
     """
-    from livelaban.train.pipeline import segment_features
-
     shifts = np.asarray(shifts)
     t = np.asarray(transitions)
     g_s, g_e, levels = gestures(transitions, strokes, min_len=min_len, max_len=max_len)
@@ -123,8 +123,6 @@ def candidate_auc(least: np.ndarray, starts: np.ndarray, ends: np.ndarray, trans
     """How well the least-factor confidence `least` singles out well-cut candidates: the probability that a
     candidate with both ends within `near` frames of consecutive transitions outranks one with an end more
     than `gap` frames from every transition (ties count half; 0.5 = no better than chance)."""
-    from scipy.stats import rankdata
-
     t = np.asarray(transitions)
     i = np.clip(np.searchsorted(t, starts - near), 0, len(t) - 2)
     good = (np.abs(starts - t[i]) <= near) & (np.abs(ends - t[i + 1]) <= near)

@@ -22,6 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from livelaban.capture.frame import Recording
+from livelaban.capture.markers import MarkerMap
+from livelaban.capture.normalize import normalize_offline
+from livelaban.capture.resample import resample_offline
+from livelaban.drivers.formats.c3d import write_c3d
 from livelaban.errors import LivelabanError
 from livelaban.train.body import Performer, sample_performer
 from livelaban.train.corpus import BODY_TO_WORLD, _yaw_matrix
@@ -175,10 +179,6 @@ def session_points(
     """A generated session as the model sees it: model points `[n, 5, 3]` at `rate_hz` through the offline
     references of marker map, resampler and normaliser (the defaults are `config.yaml`'s), its stroke
     boundaries [start_1, end_1, ...] and its strokes (`Recording.meta["strokes"]`)."""
-    from livelaban.capture.markers import MarkerMap
-    from livelaban.capture.normalize import normalize_offline
-    from livelaban.capture.resample import resample_offline
-
     rec, boundaries = generate_session(seed=seed, duration_s=duration_s)
     mm = MarkerMap.from_names(rec.marker_names)
     times = np.array([rec.time_of(k) for k in range(rec.n_frames)])
@@ -195,8 +195,6 @@ def _write_frames(path: Path, frames: list[int]) -> None:
 def write_demo(out_dir, *, seed: int = 0) -> tuple[Path, Path, Path]:
     """Write `demo.c3d`, `demo.boundaries.csv` (the gesture transitions, see `transitions`) and
     `demo.strokes.csv` (every stroke's start and end) into out_dir; columns frame,t_s, model frames at 30 Hz."""
-    from livelaban.drivers.formats.c3d import write_c3d
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rec, boundaries = generate_session(seed=seed)

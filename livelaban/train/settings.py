@@ -1,0 +1,60 @@
+"""The sizes of one training run (`TrainSettings`): the full run that makes the shipped model, and `QUICK`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Sizes of one training run (`FULL` and `QUICK` are the two used)."""
+
+    n_performers: int = 16
+    test_fraction: float = 0.25
+    n_val: int = 3
+    max_shift: int = 5
+    perturb: int = 5
+    saliency_restarts: int = 5
+    saliency_hidden: int = 10
+    saliency_iter: int = 150
+    curve_counts: tuple[int, ...] = (5, 10, 15, 20, 30, 40, 50, 60, 80, 100, 120, 150)
+    curve_restarts: int = 2
+    curve_hidden: int = 10
+    curve_iter: int = 200
+    pca_variance: float = 0.95
+    wide_hidden: int = 24
+    hidden_variance: float = 0.95
+    max_iter: int = 500
+    variant_iter: int = 200
+    l2_grid: tuple[float, ...] = (1e-3, 1e-2, 3e-2)
+    boundary_error: int = 5  # variant net k trains on its shift plus an error in +-this per boundary (0: the paper)
+    miscut_sessions: int = 8  # sessions whose gestures and mis-cut candidates the variant nets also see (0: the paper)
+    miscut_per_session: int = 120  # mis-cut candidates per session and net
+    miscut_gap: int = 8  # a candidate with an end more than this many frames from every transition is mis-cut
+    miscut_weight: float = 0.3  # the mis-cut rows' total weight, relative to the well-cut rows'
+    miscut_factors: tuple[str, ...] = ("space", "time", "weight", "flow")  # the factors whose nets see them
+    check_sessions: int = 2  # held-out sessions on which the report measures the candidates' confidence AUC
+    session_s: float = 75.0  # length of each of those sessions
+    l2: float = 1e-3
+    saliency_l2: float = 1e-2
+
+
+FULL = TrainSettings()
+QUICK = TrainSettings(
+    n_performers=3,
+    n_val=1,
+    max_shift=1,
+    saliency_restarts=1,
+    saliency_iter=40,
+    curve_counts=(10, 40),
+    curve_restarts=1,
+    curve_iter=60,
+    wide_hidden=8,
+    max_iter=150,
+    variant_iter=60,
+    l2_grid=(1e-3,),
+    miscut_sessions=1,
+    miscut_per_session=20,
+    check_sessions=1,
+    session_s=20.0,
+)
