@@ -216,11 +216,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+
+    from livelaban.train.extras import require
+
+    require("matplotlib").use("Agg")
+    plt = require("matplotlib.pyplot")
 
     from livelaban.output.events import Boundary
     from livelaban.segment.peaks import dynamic_threshold
@@ -268,14 +269,49 @@ def _cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_effort(args: argparse.Namespace) -> int:
+    import csv
+    import json
+
+    from livelaban.drivers.formats import read_recording
+    from livelaban.effort.span import CLASSES, CandidateRatings, span_frames
+    from livelaban.output.events import FACTORS
+    from livelaban.wiring import load_model, model_points
+
+    cfg, _ = _settings(args)
+    model = load_model(cfg)
+    points = model_points(read_recording(args.file), cfg, side=args.limb)
+    start, end = span_frames(len(points), model.rate_hz, args.start_s, args.end_s)
+    cands = CandidateRatings.of(points, model, min_len=cfg.scorer.min_len, max_len=cfg.scorer.max_len,
+                                start=start, end=end)
+    if args.window_s is None:
+        spans = [(start, end)]
+    else:
+        spans = cands.windows(start, end, int(round(args.window_s * cands.rate_hz)))
+    rows = [cands.span(a, b).as_dict() for a, b in spans]
+    if args.format == "json":
+        print(json.dumps(rows[0] if args.window_s is None else rows, indent=1))
+        return 0
+    head = ["start_s", "end_s", "valid_fraction", "n_segments", *FACTORS]
+    head += [f"{f}_{c}" for f in FACTORS for c in CLASSES]
+    out = csv.writer(sys.stdout, lineterminator="\n")
+    out.writerow(head)
+    for r in rows:
+        out.writerow([f"{r['start_s']:.3f}", f"{r['end_s']:.3f}", f"{r['valid_fraction']:.4f}", r["n_segments"],
+                      *(f"{r['effort'][f]:.6f}" for f in FACTORS),
+                      *(f"{r['ratings'][f][c]:.6f}" for f in FACTORS for c in CLASSES)])
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
-    from tqdm import tqdm
-
     import livelaban
+    from livelaban.train.extras import require
     from livelaban.train.pipeline import train
+
+    tqdm = require("tqdm").tqdm
 
     out = Path(args.output) if args.output else Path(livelaban.__file__).parent / "models" / "effort.onnx"
     report = Path(args.report) if args.report else out.with_name(f"{out.stem}-report.json")
@@ -337,6 +373,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth", help="CSV with a frame or t_s column")
     p.add_argument("--config", help="settings file")
     p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("effort", help="the Effort of a span of a recording (whole file, or fixed windows)")
+    p.add_argument("file", help="a recording (c3d, trc, bvh, ...)")
+    p.add_argument("--start-s", type=float, help="span start, seconds from the first frame (default: 0)")
+    p.add_argument("--end-s", type=float, help="span end, seconds (default: the last frame)")
+    p.add_argument("--limb", choices=["right", "left"], help="the arm to rate (default: markers.side of the config)")
+    p.add_argument("--window-s", type=float, help="one row per window of this many seconds (>= 0.5) over the span")
+    p.add_argument("--format", choices=["json", "csv"], default="json", help="default: json")
+    p.add_argument("--config", help="settings file")
+    p.set_defaults(func=_cmd_effort)
 
     p = sub.add_parser("record", help="write any driver's stream (one performer) to a C3D file")
     p.add_argument("url", help="driver URL, e.g. natnet://239.255.42.99:1511 or replay:take.trc?speed=0")

@@ -81,6 +81,26 @@ def chain_factory(cfg: Config, model, *, keep_trace: bool = False):
     return make_chain
 
 
+def model_points(rec, cfg: Config, *, side: str | None = None):
+    """A whole `Recording`'s normalised model frames `[n, 5, 3]` at `resample.rate_hz`, through the offline
+    references of the chain's marker map, resampler and normaliser (equal to the live stages); `side`
+    overrides `markers.side` (the arm)."""
+    import numpy as np
+
+    from livelaban.capture.markers import MarkerMap
+    from livelaban.capture.normalize import normalize_offline
+    from livelaban.capture.resample import resample_offline
+
+    mm = MarkerMap.from_names(rec.marker_names, preset=cfg.markers.preset, side=side or cfg.markers.side,
+                              overrides=cfg.markers.map or None)
+    times = np.array([rec.time_of(k) for k in range(rec.n_frames)])
+    source_rate = rec.rate_hz if rec.rate_hz > 0 else None
+    pts = resample_offline(times, mm.apply_all(rec.positions), rate_hz=cfg.resample.rate_hz,
+                           max_gap_s=cfg.resample.max_gap_s, source_rate_hz=source_rate)
+    up = rec.up_axis if cfg.normalize.up_axis == "auto" else cfg.normalize.up_axis
+    return normalize_offline(pts, up_axis=up, scale_frames=cfg.normalize.scale_frames, mirror=mm.mirrored)
+
+
 def resolve_url(url: str, base: Path | None) -> str:
     """A relative replay path that does not exist here is taken relative to the config file's folder."""
     if base is None or not url.startswith("replay:"):

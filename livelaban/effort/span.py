@@ -1,0 +1,206 @@
+"""The Effort of a chosen span of a take: the mean over the candidate segments inside it, each rated by the
+ensemble as the live loop rates it.
+
+A `Segment` event's Effort is the mean, over the rated candidate segments [s, e] inside it, of the
+(condensing − indulging) rating (`livelaban.segment.segmenter`); a span is rated the same way, so the Effort of
+a span between two final boundaries is that segment's Effort. `CandidateRatings.of(points, model)` runs the
+take's normalised model frames through `FeatureStream` and `IncrementalScorer` once (the live path, which
+equals the offline scorer `score_offline`) and keeps every rated candidate; `span(start, end)` then rates
+any span from them, so many windows of one take cost one pass.
+
+Which candidates rate a span [start, end] (model frames; docs/decisions.md, "the Effort of a span"):
+- every rated candidate with start <= s and e <= end (lengths min_len..max_len, 20..100 frames for the
+  shipped model), each the mean of its boundary variants' ratings, weighing the same;
+- if there is none, because the span is shorter than min_len frames (but at least 0.5 s) or lies where the
+  boundary variants and the kinematics filters lack frames (the take's first and last ~0.4 s), the rated
+  candidate of min_len frames whose centre is nearest the span's centre among those that overlap it.
+A candidate holding an occluded frame is never rated (its features are NaN); `valid_fraction` is the share
+of the span's frames whose points are all finite. A span that is out of the take, reversed, shorter than
+0.5 s, wholly occluded, or with no rated candidate at all is a `SpanError`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from livelaban.effort.features import FeatureStream
+from livelaban.effort.kinematics import SUPPORT
+from livelaban.effort.model import EffortModel
+from livelaban.errors import LivelabanError
+from livelaban.output.events import FACTORS
+from livelaban.segment.scorer import IncrementalScorer
+
+CLASSES = ("indulging", "neutral", "condensing")
+MIN_SPAN_S = 0.5  # the shortest span rated
+
+
+class SpanError(LivelabanError, ValueError):
+    """A span that cannot be rated: outside the take, reversed, too short, occluded."""
+
+
+@dataclass(frozen=True)
+class SpanEffort:
+    """The Effort of the span [start, end] (model frames at `rate_hz`).
+
+    `effort[f]` is the mean (condensing − indulging) rating of factor f, in [-1, 1]; `ratings[f][c]` the mean
+    rating of class c (each in [0, 1]); `n_segments` the candidates averaged, which cover the frames
+    `rated_start..rated_end`; `valid_fraction` the share of the span's frames with every point finite.
+    """
+
+    start: int
+    end: int
+    rate_hz: float
+    effort: dict[str, float]
+    ratings: dict[str, dict[str, float]]
+    valid_fraction: float
+    n_segments: int
+    rated_start: int
+    rated_end: int
+
+    def as_dict(self) -> dict:
+        """The JSON layout of `livelaban effort` (seconds from the take's first model frame)."""
+        return {
+            "effort": dict(self.effort),
+            "ratings": {f: dict(r) for f, r in self.ratings.items()},
+            "start_s": self.start / self.rate_hz,
+            "end_s": self.end / self.rate_hz,
+            "valid_fraction": self.valid_fraction,
+            "n_segments": self.n_segments,
+            "rated_start_s": self.rated_start / self.rate_hz,
+            "rated_end_s": self.rated_end / self.rate_hz,
+        }
+
+
+@dataclass(frozen=True)
+class CandidateRatings:
+    """Every rated candidate segment of one take: `starts`, `ends` [n] and mean variant `ratings` [n, 4, 3]."""
+
+    starts: np.ndarray
+    ends: np.ndarray
+    ratings: np.ndarray
+    valid: np.ndarray  # [n_frames] bool: the frame's points are all finite
+    rate_hz: float
+    min_len: int
+
+    @classmethod
+    def of(cls, points: np.ndarray, model, *, min_len: int = 20, max_len: int = 100, start: int | None = None,
+           end: int | None = None) -> CandidateRatings:
+        """Rate the candidates of normalised model frames `points` [n, 5, 3] (at `model.rate_hz`) with `model`.
+
+        With `start` and `end` (model frames), only the frames that spans inside [start, end] need are run:
+        a feature row depends on 14 frames around it (`kinematics.SUPPORT`), so those candidates are rated
+        as on the whole take (up to the float rounding of the feature stream's running sums).
+        """
+        pts = np.asarray(points, dtype=np.float32)
+        if pts.ndim != 3 or pts.shape[1:] != (5, 3):
+            raise SpanError(f"points must be [n, 5, 3] model frames, got shape {pts.shape}")
+        scorer = IncrementalScorer(model=model, min_len=min_len, max_len=max_len)
+        stream = FeatureStream(select=model.feature_index, min_len=scorer.feature_min_len,
+                               max_len=scorer.feature_max_len, fps=float(model.rate_hz))
+        pad = min_len + scorer.max_shift + SUPPORT  # the frames the nearest shortest candidate may need
+        lo = 0 if start is None else max(0, int(start) - pad)
+        hi = len(pts) if end is None else min(len(pts), int(end) + pad + 1)
+        starts, ends, ratings = [], [], []
+        for scored in _scored(stream, scorer, pts[lo:hi]):
+            if len(scored.starts):
+                starts.append(scored.starts + lo)
+                ends.append(np.full(len(scored.starts), scored.end + lo, np.int64))
+                ratings.append(scored.ratings)
+        return cls(
+            starts=np.concatenate(starts) if starts else np.empty(0, np.int64),
+            ends=np.concatenate(ends) if ends else np.empty(0, np.int64),
+            ratings=np.concatenate(ratings) if ratings else np.empty((0, len(FACTORS), 3), np.float32),
+            valid=np.isfinite(pts).all(axis=(1, 2)),
+            rate_hz=float(model.rate_hz),
+            min_len=int(min_len),
+        )
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.valid.size)
+
+    def span(self, start: int, end: int) -> SpanEffort:
+        """The Effort of frames start..end (see the module's docstring for which candidates rate it)."""
+        start, end = int(start), int(end)
+        last = self.n_frames - 1
+        if end <= start:
+            raise SpanError(f"span [{start}, {end}] (frames) is reversed or empty: its end must follow its start")
+        if start < 0 or end > last:
+            raise SpanError(f"span [{start}, {end}] (frames) is outside the take [0, {last}]")
+        if (end - start) / self.rate_hz < MIN_SPAN_S - 1e-9:
+            raise SpanError(f"span of {(end - start) / self.rate_hz:.3f} s is shorter than {MIN_SPAN_S} s")
+        valid_fraction = float(self.valid[start : end + 1].mean())
+        if valid_fraction == 0.0:
+            raise SpanError(f"span [{start / self.rate_hz:.3f}, {end / self.rate_hz:.3f}] s is occluded throughout")
+        pick = np.flatnonzero((self.starts >= start) & (self.ends <= end))
+        if pick.size == 0:
+            pick = self._nearest_shortest(start, end)
+        if pick.size == 0:
+            raise SpanError(f"no candidate segment near [{start / self.rate_hz:.3f}, {end / self.rate_hz:.3f}] s "
+                            f"could be rated (valid fraction {valid_fraction:.2f}: occluded or at the take's edge)")
+        mean = self.ratings[pick].astype(np.float64).mean(axis=0)  # [4, 3]
+        diff = (self.ratings[pick, :, 2].astype(np.float64) - self.ratings[pick, :, 0]).mean(axis=0)
+        return SpanEffort(
+            start=start,
+            end=end,
+            rate_hz=self.rate_hz,
+            effort={f: float(diff[g]) for g, f in enumerate(FACTORS)},
+            ratings={f: {c: float(mean[g, k]) for k, c in enumerate(CLASSES)} for g, f in enumerate(FACTORS)},
+            valid_fraction=valid_fraction,
+            n_segments=int(pick.size),
+            rated_start=int(self.starts[pick].min()),
+            rated_end=int(self.ends[pick].max()),
+        )
+
+    def _nearest_shortest(self, start: int, end: int) -> np.ndarray:
+        """The rated min_len candidate overlapping [start, end] whose centre is nearest the span's ([] if none)."""
+        ok = np.flatnonzero((self.ends - self.starts == self.min_len) & (self.starts < end) & (self.ends > start))
+        if ok.size == 0:
+            return ok
+        off = np.abs((self.starts[ok] + self.ends[ok]) - (start + end))  # twice the distance between centres
+        return ok[np.argmin(off)][None]  # the earliest on a tie
+
+    def windows(self, start: int, end: int, window: int) -> list[tuple[int, int]]:
+        """[start, end] cut into spans of `window` frames; a last piece shorter than 0.5 s joins the one before."""
+        if window < 1 or window / self.rate_hz < MIN_SPAN_S - 1e-9:
+            raise SpanError(f"window of {window / self.rate_hz:.3f} s is shorter than {MIN_SPAN_S} s")
+        edges = list(range(start, end, window)) + [end]
+        if len(edges) > 2 and (edges[-1] - edges[-2]) / self.rate_hz < MIN_SPAN_S - 1e-9:
+            del edges[-2]
+        return list(zip(edges[:-1], edges[1:]))
+
+
+def span_frames(n_frames: int, rate_hz: float, start_s: float | None, end_s: float | None) -> tuple[int, int]:
+    """The model frames of a span given in seconds from the first frame (None: the take's first / last frame)."""
+    for v in (start_s, end_s):
+        if v is not None and not np.isfinite(v):
+            raise SpanError(f"span [{start_s}, {end_s}] s: times must be finite")
+    last = n_frames - 1
+    a = 0 if start_s is None else int(round(float(start_s) * rate_hz))
+    b = last if end_s is None else int(round(float(end_s) * rate_hz))
+    if min(a, b) < 0 or max(a, b) > last:
+        raise SpanError(f"span [{a / rate_hz:.3f}, {b / rate_hz:.3f}] s is outside the take [0, {last / rate_hz:.3f}] s")
+    if b <= a:
+        raise SpanError(f"span [{a / rate_hz:.3f}, {b / rate_hz:.3f}] s is reversed or empty: its end must follow its start")
+    return a, b
+
+
+def _scored(stream: FeatureStream, scorer: IncrementalScorer, points: np.ndarray):
+    """The scorer's output over a whole take, frame by frame as the live loop feeds it, then both flushed."""
+    for p in points:
+        for item in stream.process(p):
+            yield from scorer.process(item)
+    for item in stream.flush():
+        yield from scorer.process(item)
+    yield from scorer.flush()
+
+
+def rate_span(points: np.ndarray, start: int, end: int, *, model=None, min_len: int = 20,
+              max_len: int = 100) -> SpanEffort:
+    """The Effort of model frames start..end of normalised `points` [n, 5, 3]; `model` defaults to the shipped
+    `EffortModel`. Rates the frames around the span only; for many spans of one take use `CandidateRatings`."""
+    model = EffortModel.load() if model is None else model
+    cands = CandidateRatings.of(points, model, min_len=min_len, max_len=max_len, start=start, end=end)
+    return cands.span(start, end)
