@@ -128,3 +128,10 @@ def test_the_command(capsys):
     assert main(["effort", str(DEMO), "--start-s", "5", "--end-s", "2"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "reversed" in err
+
+
+def test_the_left_arm_is_another_limb(points, model):
+    left = model_points(read_recording(DEMO), Config(), side="left")
+    assert left.shape == points.shape and not np.allclose(left[:, 0], points[:, 0], equal_nan=True)
+    a, b = rate_span(points, 300, 390, model=model), rate_span(left, 300, 390, model=model)
+    assert a.n_segments == b.n_segments and a.effort != b.effort

@@ -112,7 +112,7 @@ class CandidateRatings:
             starts=np.concatenate(starts) if starts else np.empty(0, np.int64),
             ends=np.concatenate(ends) if ends else np.empty(0, np.int64),
             ratings=np.concatenate(ratings) if ratings else np.empty((0, len(FACTORS), 3), np.float32),
-            valid=np.isfinite(pts).all(axis=(1, 2)),
+            valid=np.asarray(np.isfinite(pts).all(axis=(1, 2))),
             rate_hz=float(model.rate_hz),
             min_len=int(min_len),
         )

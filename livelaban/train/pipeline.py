@@ -149,7 +149,8 @@ class _Clock:
     """Seconds per stage (summed over a stage's repeats) and the progress callback, one tick per step."""
 
     def __init__(self, progress: Progress | None) -> None:
-        self.progress, self.step, self.timings = progress, 0, {}
+        self.progress, self.step = progress, 0
+        self.timings: dict[str, float] = {}
         self.last = time.perf_counter()
 
     def tick(self, stage: str) -> None:

@@ -5,6 +5,7 @@ variance, the hidden size from PCA of a wide net's hidden weights, the weight de
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -72,7 +73,7 @@ def select_factor(
     *,
     settings: TrainSettings,
     seed: int,
-    names: list[str] | None = None,
+    names: Sequence[str] | None = None,
     usable: np.ndarray | None = None,
 ) -> tuple[np.ndarray, FactorReport]:
     """Saliency over all usable columns of `x`, then the Fig. 4 curve on validation performers.
