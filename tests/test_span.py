@@ -106,6 +106,8 @@ def test_bad_spans(points, model):
         cands.span(60, 74)
     with pytest.raises(SpanError, match="outside the take"):
         cands.span(-1, 60)
+    with pytest.raises(SpanError, match="whose candidates were rated"):
+        cands.span(50, 150)  # inside the take, not inside what `of` was asked to rate
     with pytest.raises(SpanError, match="outside the take"):
         span_frames(len(points), 30.0, 10.0, 1000.0)
     with pytest.raises(SpanError, match="finite"):

@@ -83,6 +83,8 @@ class CandidateRatings:
     valid: np.ndarray  # [n_frames] bool: the frame's points are all finite
     rate_hz: float
     min_len: int
+    first: int  # the spans this serves lie in frames first..last (`of`'s start and end)
+    last: int
 
     @classmethod
     def of(cls, points: np.ndarray, model, *, min_len: int = 20, max_len: int = 100, start: int | None = None,
@@ -115,6 +117,8 @@ class CandidateRatings:
             valid=np.asarray(np.isfinite(pts).all(axis=(1, 2))),
             rate_hz=float(model.rate_hz),
             min_len=int(min_len),
+            first=0 if start is None else int(start),
+            last=len(pts) - 1 if end is None else int(end),
         )
 
     @property
@@ -129,6 +133,9 @@ class CandidateRatings:
             raise SpanError(f"span [{start}, {end}] (frames) is reversed or empty: its end must follow its start")
         if start < 0 or end > last:
             raise SpanError(f"span [{start}, {end}] (frames) is outside the take [0, {last}]")
+        if start < self.first or end > self.last:
+            raise SpanError(f"span [{start}, {end}] (frames) is outside the frames {self.first}..{self.last} whose "
+                            f"candidates were rated: CandidateRatings.of(..., start=, end=) must cover it")
         if (end - start) / self.rate_hz < MIN_SPAN_S - 1e-9:
             raise SpanError(f"span of {(end - start) / self.rate_hz:.3f} s is shorter than {MIN_SPAN_S} s")
         valid_fraction = float(self.valid[start : end + 1].mean())
