@@ -5,22 +5,19 @@ from __future__ import annotations
 import asyncio
 import socket
 import struct
-import sys
 import time
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import numpy as np
 import pytest
+import qtm_server as srv  # the test server lives beside the tests
+from drivertools import read_frames, second_host_socket, wait_until
 from livelaban.drivers import qtm_protocol as qp
 from livelaban.drivers.base import open_driver
-from livelaban.drivers.qtm import QtmDriver, QtmSession
+from livelaban.drivers.qtm import QtmDriver
+from livelaban.drivers.qtm_session import QtmSession
 
-from livelaban.errors import DriverError, EndOfStream
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import qtm_server as srv  # noqa: E402  (the test server lives beside the tests)
-from drivertools import read_frames, wait_until  # noqa: E402
+from livelaban.errors import ConfigError, DriverError, EndOfStream
 
 qtm_rt = pytest.importorskip("qtm_rt")
 from qtm_rt.packet import QRTPacket, RTheader  # noqa: E402
@@ -531,24 +528,13 @@ def test_fault_framed_garbage_and_truncated_packets_are_counted_and_skipped(serv
             assert drv.counters["reconnects"] == 0 and drv.counters["dropped"] == 0
 
 
-def _foreign_socket() -> socket.socket:
-    """A UDP socket on another loopback address than the server's 127.0.0.1: another host, as the driver sees it."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind(("127.0.0.2", 0))
-    except OSError as exc:
-        sock.close()
-        pytest.skip(f"cannot bind 127.0.0.2 (loopback has no second address here): {exc}")
-    return sock
-
-
 def test_udp_datagrams_from_another_host_are_counted_as_foreign_and_ignored(serve):
     """Valid data packets with the stream's own frame numbers (and zeros for positions), and garbage, sent to the
     driver's UDP port from another address while QTM streams: counted as foreign, never a frame, no other count."""
     script = srv.make_script(n_frames=60, n_markers=6)
     fakes = [srv.data_packet(n, 0, [srv.component_3d(1, np.zeros((6, 3), np.float32), np.zeros(6, np.float32))])
              for n in script.numbers[10:40]] + [b"\xff" * 16, b""]
-    with serve(script, speed=0.5) as server, _foreign_socket() as foreign:  # 100 frames/s: 0.6 s of stream
+    with serve(script, speed=0.5) as server, second_host_socket() as foreign:  # 100 frames/s: 0.6 s of stream
         with open_driver(_url(server, transport="udp")) as drv:
             first = read_frames(drv, 5)
             for d in fakes:
@@ -657,19 +643,19 @@ def test_session_mismatched_marker_count_is_skipped_and_parameters_asked_again()
 
 
 def test_options_and_url_errors(server):
-    with pytest.raises(DriverError, match="unknown option 'bogus'"):
+    with pytest.raises(ConfigError, match="unknown option 'bogus'"):
         open_driver(_url(server, bogus=1))
     for bad in ("transport=sctp", "udp_port=80", "frequency=0", "components=6d", "version=2.0", "queue=0",
                 "watchdog_ms=-1"):
-        with pytest.raises(DriverError, match=bad.split("=")[0] + "="):
+        with pytest.raises(ConfigError, match=bad.split("=")[0] + "="):
             open_driver(_url(server) + "?" + bad)
-    with pytest.raises(DriverError, match="transport="):
+    with pytest.raises(ConfigError, match="transport="):
         QtmDriver(f"127.0.0.1:{server.port}", transport="sctp")  # direct construction is checked alike
     with pytest.raises(TypeError):
         QtmDriver(f"127.0.0.1:{server.port}", bogus=1)
-    with pytest.raises(DriverError, match="give the QTM host"):
+    with pytest.raises(ConfigError, match="give the QTM host"):
         open_driver("qtm://")
-    with pytest.raises(DriverError, match="bad port"):
+    with pytest.raises(ConfigError, match="bad port"):
         open_driver("qtm://127.0.0.1:99999")
     with pytest.raises(DriverError, match="refused protocol version 1.99|Version NOT supported"):
         open_driver(_url(server, version="1.99"))
@@ -716,3 +702,23 @@ def test_slow_consumer_overflow_drops_oldest(serve, script):
             frames = read_frames(drv, 8, timeout_s=1.0)
             assert [f.index for f in frames] == script.numbers[-8:]
             assert drv.counters["overflow"] == script.n_frames - 8
+
+
+def test_allow_names_the_hosts_whose_udp_datagrams_are_taken(serve):
+    """allow= replaces the default (the QTM host only): with allow=127.0.0.2 the server's own datagrams from
+    127.0.0.1 are foreign, and a data packet from 127.0.0.2 is a frame."""
+    script = srv.make_script(n_frames=30, n_markers=6)
+    relayed = srv.data_packet(script.numbers[-1] + 100, 0, [srv.component_3d(1, np.ones((6, 3), np.float32) * 1000.0,
+                                                                               np.zeros(6, np.float32))])
+    with serve(script, speed=0.5) as server, second_host_socket() as relay:
+        with open_driver(_url(server, transport="udp", allow="127.0.0.2")) as drv:
+            # every data packet, and the no-more-data packet that follows them over UDP
+            assert wait_until(lambda: drv.counters["foreign"] == script.n_frames + 1, timeout_s=5.0)
+            assert drv.read(0.05) is None and drv.counters["frames"] == 0
+            foreign = drv.counters["foreign"]
+            relay.sendto(relayed, ("127.0.0.1", drv.udp_address[1]))
+            (frame,) = read_frames(drv, 1)
+            assert frame.index == script.numbers[-1] + 100 and np.all(frame.positions == 1.0)
+            assert drv.counters["foreign"] == foreign and drv.counters["malformed"] == 0
+    with pytest.raises(ConfigError, match="allow="):
+        open_driver(_url(server, transport="udp", allow="no host!"))

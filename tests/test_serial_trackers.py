@@ -3,22 +3,18 @@
 from __future__ import annotations
 
 import shutil
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from drivertools import wait_until
+from emulators import FlockCore, PolhemusCore, PtyPair, SerialEmulator, sent_samples
+from livelaban.drivers import fob_protocol as fob
+from livelaban.drivers import open_driver
+from livelaban.drivers.serial_trackers import SerialTrackerDriver
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from drivertools import wait_until  # noqa: E402
-from emulators import FlockCore, PolhemusCore, PtyPair, SerialEmulator, sent_samples  # noqa: E402
-from livelaban.drivers import fob_protocol as fob  # noqa: E402
-from livelaban.drivers import open_driver  # noqa: E402
-from livelaban.drivers.serial_trackers import SerialTrackerDriver  # noqa: E402
-
-from livelaban.capture.markers import MarkerMap  # noqa: E402
-from livelaban.errors import DriverError, EndOfStream  # noqa: E402
+from livelaban.capture.markers import MarkerMap
+from livelaban.errors import ConfigError, DriverError, EndOfStream
 
 pytestmark = pytest.mark.skipif(shutil.which("socat") is None, reason="socat is not installed (apt-get install socat)")
 
@@ -352,15 +348,15 @@ def test_silent_device_fires_watchdog_then_resumes(rigs, peer):
 
 
 def test_options_are_checked():
-    with pytest.raises(DriverError, match="unknown option 'bogus'"):
+    with pytest.raises(ConfigError, match="unknown option 'bogus'"):
         open_driver("serial:///dev/null?device=fob&bogus=1")
-    with pytest.raises(DriverError, match="device=fob or device=polhemus"):
+    with pytest.raises(ConfigError, match="device=fob or device=polhemus"):
         open_driver("serial:///dev/null")
-    with pytest.raises(DriverError, match="range_in"):
+    with pytest.raises(ConfigError, match="range_in"):
         open_driver("serial:///dev/null?device=fob&range_in=50")
-    with pytest.raises(DriverError, match="'mode' does not apply"):
+    with pytest.raises(ConfigError, match="'mode' does not apply"):
         open_driver("serial:///dev/null?device=fob&mode=ascii")
-    with pytest.raises(DriverError, match="names= gives 1 names for 2"):
+    with pytest.raises(ConfigError, match="names= gives 1 names for 2"):
         open_driver("serial:///dev/null?device=fob&birds=2&names=wrist")
     with pytest.raises(DriverError, match="cannot open"):
         open_driver("serial:///dev/does-not-exist?device=fob")
@@ -385,7 +381,7 @@ def test_names_reach_the_marker_map(rigs):
 def test_record_stream_to_c3d(rigs, tmp_path):
     from livelaban.drivers.formats import read_recording
     from livelaban.drivers.formats.c3d import write_c3d
-    from livelaban.drivers.replay import record_stream
+    from livelaban.drivers.record import record_stream
 
     core = PolhemusCore(stations=2, rate_hz=240.0)
     rig = rigs(core, "device=polhemus&birds=2&rate_hz=240")

@@ -30,6 +30,7 @@ from collections import deque
 
 import numpy as np
 
+from livelaban.config import ResampleConfig as _RC  # the one source of the defaults
 from livelaban.errors import BadFrame
 from livelaban.params import check_number
 
@@ -68,7 +69,8 @@ class Resampler:
         7
     """
 
-    def __init__(self, *, source_rate_hz: float, rate_hz: float = 30.0, max_gap_s: float = 0.2) -> None:
+    def __init__(self, *, source_rate_hz: float, rate_hz: float = _RC.rate_hz,
+                 max_gap_s: float = _RC.max_gap_s) -> None:
         _check_rates(source_rate_hz, rate_hz, max_gap_s)
         self.source_rate_hz = float(source_rate_hz)
         self.rate_hz = float(rate_hz)
@@ -90,9 +92,9 @@ class Resampler:
         """Source time of model frame k (NaN before the first frame)."""
         return math.nan if self._t0 is None else self._t0 + k / self.rate_hz
 
-    def process(self, item: tuple[float, np.ndarray], /) -> list[tuple[int, np.ndarray]]:
+    def process(self, sample: tuple[float, np.ndarray], /) -> list[tuple[int, np.ndarray]]:
         """Take one source frame ``(t_s, points[5, 3])`` and return the model frames now complete."""
-        t_s, points = item
+        t_s, points = sample
         t = float(t_s)
         if not math.isfinite(t) or (self._t0 is not None and not self._t_prev < t <= self._t_prev + _MAX_JUMP_S):
             raise BadFrame(
@@ -121,7 +123,7 @@ class Resampler:
             self._last_t.fill(t)
             self._last_p = p  # p is this call's own copy
         else:
-            valid = ~np.isnan(p).any(axis=1)
+            valid: np.ndarray = np.asarray(~np.isnan(p).any(axis=1))
             for item in self._pending:  # frames opened earlier, waiting for points inside a gap
                 self._resolve(item, t, p, valid)
             while True:
@@ -182,8 +184,8 @@ def resample_offline(
     times_s: np.ndarray,
     points: np.ndarray,
     *,
-    rate_hz: float = 30.0,
-    max_gap_s: float = 0.2,
+    rate_hz: float = _RC.rate_hz,
+    max_gap_s: float = _RC.max_gap_s,
     source_rate_hz: float | None = None,
 ) -> np.ndarray:
     """Whole-take reference of `Resampler`: `[n]` times and `[n, 5, 3]` points → `[m, 5, 3]` float32.

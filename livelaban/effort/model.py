@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from livelaban.config import ModelConfig  # the one source of the defaults
 from livelaban.errors import ModelError
 from livelaban.output.events import FACTORS
 
@@ -79,7 +80,7 @@ class EffortModel:
         meta: every metadata entry, decoded from JSON.
     """
 
-    def __init__(self, data: bytes, *, threads: int = 1, source: str = "<bytes>") -> None:
+    def __init__(self, data: bytes, *, threads: int = ModelConfig.threads, source: str = "<bytes>") -> None:
         if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
             raise ModelError(f"threads must be an int >= 1, got {threads!r}")
         self.threads = threads
@@ -101,7 +102,7 @@ class EffortModel:
         return (_from_pickle, (self._data, self.threads, self.source))
 
     @classmethod
-    def load(cls, path: str | Path | None = None, *, threads: int = 1) -> EffortModel:
+    def load(cls, path: str | Path | None = None, *, threads: int = ModelConfig.threads) -> EffortModel:
         """Load the model at `path`, or the shipped `livelaban/models/effort.onnx` when None."""
         if path is None or str(path) == "":
             ref = resources.files("livelaban") / "models" / "effort.onnx"
@@ -119,7 +120,7 @@ class EffortModel:
         return cls(data, threads=threads, source=source)
 
     @classmethod
-    def from_bytes(cls, data: bytes, *, threads: int = 1) -> EffortModel:
+    def from_bytes(cls, data: bytes, *, threads: int = ModelConfig.threads) -> EffortModel:
         """Load a model from its serialised bytes (for example `train.export.tiny_ensemble(...)`)."""
         return cls(data, threads=threads, source="<bytes>")
 
@@ -188,7 +189,7 @@ class EffortModel:
                 f"{self.source}: inputs {got_in}, outputs {got_out}; expected X [M, {n_feat}] -> {first} {row} and "
                 f"{second} [B, {n_var}, K] -> S [B, {g}, 3] ({self.format})"
             )
-        self.n_prepared = int(k)
+        self.n_prepared = int(k)  # type: ignore[arg-type]  # k is an int >= 1 when ok
         self.n_hidden = self.n_prepared if self.per_variant else None
         self._first, self._second = first, second
         self._no_x = np.zeros((0, n_feat), np.float32)  # the unused input of each half: zero rows, no work
@@ -270,6 +271,29 @@ class EffortModel:
         if self.format == FORMAT_V1:
             return self._sess.run(["S"], {"X": np.ascontiguousarray(g)})[0]
         return self._sess.run(["S"], {self._second: np.ascontiguousarray(g), "X": self._no_x})[0]
+
+    @property
+    def held_out_accuracy(self) -> float | None:
+        """The balanced accuracy on held-out performers' segments (variant nets) that training recorded."""
+        acc = self.meta.get("accuracy")
+        if isinstance(acc, str):  # written as the repr of a dict
+            import ast
+
+            try:
+                acc = ast.literal_eval(acc)
+            except (ValueError, SyntaxError):
+                return None
+        value = acc.get("variant_test") if isinstance(acc, dict) else None
+        return float(value) if isinstance(value, (int, float)) else None
+
+    def describe(self) -> str:
+        """One line for logs: which file, how good, and whether it is a quick (toy) model."""
+        acc = self.held_out_accuracy
+        line = f"{self.source}, held-out accuracy {acc:.3f}" if acc is not None else f"{self.source}, accuracy unknown"
+        line += f", seed {self.meta.get('seed')!r}"
+        if self.meta.get("quick"):
+            line += " - a QUICK model (livelaban train --quick): for trying training, not for segmenting"
+        return line
 
     def __repr__(self) -> str:
         return (

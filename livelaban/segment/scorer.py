@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from livelaban.config import ScorerConfig as _SC  # the one source of the defaults
 from livelaban.errors import ConfigError, InvariantError
 
 VOTES = ("hard", "soft")
@@ -83,8 +84,8 @@ class IncrementalScorer:
         [0, 0, 0, 0, 0, 2, 4, 4]
     """
 
-    def __init__(self, *, model, min_len: int = 20, max_len: int = 100, vote: str = "hard",
-                 confidence: float = 0.5) -> None:
+    def __init__(self, *, model, min_len: int = _SC.min_len, max_len: int = _SC.max_len, vote: str = _SC.vote,
+                 confidence: float = _SC.confidence) -> None:
         shifts = np.asarray(model.shifts, dtype=np.int64)
         if shifts.ndim != 2 or shifts.shape[1] != 2 or len(shifts) == 0:
             raise ConfigError(f"model.shifts must be [N, 2], got shape {shifts.shape}")
@@ -178,6 +179,7 @@ class IncrementalScorer:
         self.n_skipped += n_skip
         if not ok.any():
             return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), [], n_skip)
+        assert self._flat is not None  # allocated with the cache on the first frame
         X = np.take(self._flat, idx[ok], axis=0)  # [B, N, K] prepared rows (or [B, N, F] feature rows)
         rated = self.model.rate_prepared(X) if self.prepares else self.model.rate(X)
         ratings = np.asarray(rated, dtype=np.float32) / np.float32(len(self.shifts))
@@ -193,8 +195,8 @@ def _prepares(model) -> bool:
     return callable(getattr(model, "prepare", None)) and callable(getattr(model, "rate_prepared", None))
 
 
-def score_offline(rows_by_end: np.ndarray, model, *, min_len: int = 20, max_len: int = 100,
-                  vote: str = "hard", confidence: float = 0.5, first_end: int = 0):
+def score_offline(rows_by_end: np.ndarray, model, *, min_len: int = _SC.min_len, max_len: int = _SC.max_len,
+                  vote: str = _SC.vote, confidence: float = _SC.confidence, first_end: int = 0):
     """The paper's exhaustive search over every candidate segment of a whole recording.
 
     `rows_by_end[j]` holds the features of the segments ending at frame `first_end + j`, one row per length
