@@ -274,13 +274,12 @@ def _bad_cases(tmp_path):
         "cut in hierarchy": good[: good.index("JOINT Side") + 12].encode(),
         "cut in motion row": good[:-8].encode(),
         "no frame time": good[: good.index("Frame Time")].encode(),
-        "too few rows": good.replace("Frames: 1", "Frames: 3").encode(),
         "too many values": good.replace("0 0 0 0 0 0\n", "0 0 0 0 0 0 7\n").encode(),
         "not a number": good.replace("90 90 90", "90 ninety 90").encode(),
         "infinite": good.replace("90 90 90", "90 inf 90").encode(),
         "unknown channel": good.replace("CHANNELS 3 Zrotation", "CHANNELS 3 Wrotation").encode(),
         "bad channel count": good.replace("CHANNELS 3 Zrotation", "CHANNELS x Zrotation").encode(),
-        "zero frames": good.replace("Frames: 1", "Frames: 0").encode(),
+        "no rows": good[: good.index("Frame Time")].encode() + b"Frame Time: 0.01\n \n",
         "no offset": good.replace("    OFFSET 1 0 0\n", "").encode(),
         "duplicate joint": good.replace("JOINT Side", "JOINT Up").encode(),
         "unbalanced brace": good.replace("MOTION", "}\nMOTION").encode(),
@@ -300,12 +299,24 @@ def test_bad_inputs_give_one_clear_format_error(tmp_path):
         assert str(path) in str(info.value), name
 
 
-def test_truncated_real_file(tmp_path):
+def test_truncated_real_file_gives_its_whole_rows_and_says_so(tmp_path, caplog):
     data = _need(MOCAPBANK).read_bytes()
-    for cut in (len(data) // 2, len(data) - 100, 300):
+    full = read_bvh(MOCAPBANK)
+    motion = data.index(b"Frame Time")
+    for cut in (len(data) // 2, len(data) - 100):
         path = tmp_path / f"cut{cut}.bvh"
         path.write_bytes(data[:cut])
-        with pytest.raises(FormatError):
+        whole = data[motion:cut].count(b"\n") - 1  # the rows whose line end is inside the cut
+        caplog.clear()
+        rec = read_bvh(path)
+        assert rec.n_frames == whole and rec.meta["dropped_partial_rows"] == 1
+        np.testing.assert_array_equal(rec.positions, full.positions[:whole])
+        assert rec.meta["discrepancies"] == [f"Frames says 455, the file holds {whole} rows"]
+        assert [r.getMessage() for r in caplog.records] == [f"{path}: Frames says 455, the file holds {whole} rows"]
+    for cut in (300, motion + 20):  # inside the hierarchy, before the first row
+        path = tmp_path / f"cut{cut}.bvh"
+        path.write_bytes(data[:cut])
+        with pytest.raises(FormatError, match=str(path)):
             read_bvh(path)
 
 

@@ -8,6 +8,10 @@ Conventions (those of the Biovision format and of the tools that write it):
   carries its absolute position in them; a root OFFSET is the rest position only).
 - The position of a joint is the origin of its frame; an End Site is named ``<parent>_End``.
 - BVH declares no length unit; `guess_length_unit` decides it from the figure's size (see there).
+- The rows are trusted over ``Frames:``: a file that holds fewer or more rows gives the rows, and
+  ``meta["discrepancies"]`` (and one warning on the ``livelaban.drivers.formats`` logger) says so; a last row cut
+  short without its line end (a file truncated while written) is dropped and counted in
+  ``meta["dropped_partial_rows"]``. Any other row must hold one value per channel.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from livelaban.drivers.formats._text import read_text
+from livelaban.drivers.formats._text import read_text, report
 
 from livelaban.capture.frame import Recording
 from livelaban.errors import ConfigError, FormatError
@@ -126,7 +130,7 @@ def _read_bvh_text(text: str, path: Path, units: str | None) -> Recording:
         raise FormatError(f"{path}: no MOTION section (not a BVH file, or truncated)")
     joints = _parse_hierarchy(text[: match.start()].split(), path)
     n_channels = sum(len(j.channels) for j in joints)
-    frame_time, values = _parse_motion(text[match.end():].splitlines(), n_channels, path)
+    frame_time, values, discrepancies, dropped = _parse_motion(text[match.end() :], n_channels, path)
     frame_time_s = float(frame_time)
 
     offsets = np.array([j.offset for j in joints])
@@ -158,7 +162,11 @@ def _read_bvh_text(text: str, path: Path, units: str | None) -> Recording:
         "parents": tuple(names[j.parent] if j.parent >= 0 else None for j in joints),
         "offsets_m": tuple(tuple(float(v) * scale for v in j.offset) for j in joints),
         "channels": {names[k]: tuple(j.channels) for k, j in enumerate(joints) if j.channels},
+        "n_rows": len(values),
+        "dropped_partial_rows": dropped,
+        "discrepancies": discrepancies,
     }
+    report(str(path), discrepancies)
     return Recording(names, positions, rate_hz, 0, "y", str(path), None, meta)
 
 
@@ -251,9 +259,10 @@ def _number(text: str, path: Path, what: str) -> float:
     return value
 
 
-def _parse_motion(lines: list[str], n_channels: int, path: Path) -> tuple[str, np.ndarray]:
-    """The Frame Time as printed, and the ``[n_frames, n_channels]`` channel values."""
-    lines = [ln for ln in lines if ln.strip()]
+def _parse_motion(text: str, n_channels: int, path: Path) -> tuple[str, np.ndarray, list[str], int]:
+    """The Frame Time as printed, the ``[n_rows, n_channels]`` channel values, what ``Frames:`` got wrong, and
+    how many cut last rows were dropped."""
+    lines = [ln for ln in text.splitlines() if ln.strip()]
     if len(lines) < 2:
         raise FormatError(f"{path}: MOTION section lacks 'Frames:' and 'Frame Time:' (truncated)")
     frames = _FRAMES.match(lines[0].strip())
@@ -264,23 +273,28 @@ def _parse_motion(lines: list[str], n_channels: int, path: Path) -> tuple[str, n
     frame_time_s = _number(frame_time.group(1), path, "Frame Time")
     if not frame_time_s > 0:
         raise FormatError(f"{path}: Frame Time must be > 0, got {frame_time_s!r}")
-    if n_frames == 0:
-        raise FormatError(f"{path}: 'Frames: 0', the file holds no motion")
     rows = [ln.split() for ln in lines[2:]]
-    if len(rows) != n_frames:
-        raise FormatError(f"{path}: header says {n_frames} frames, the file holds {len(rows)} rows")
+    dropped = 0
+    if rows and len(rows[-1]) < n_channels and not text.endswith(("\n", "\r")):
+        rows.pop()  # cut while written
+        dropped = 1
+    if not rows:
+        raise FormatError(f"{path}: 'Frames: {n_frames}', but the file holds no motion rows")
     for k, row in enumerate(rows):
         if len(row) != n_channels:
             raise FormatError(f"{path}: frame {k}: {len(row)} values, the hierarchy has {n_channels} channels")
     try:
-        values = np.array(rows, dtype=np.float64).reshape(n_frames, n_channels)
+        values = np.array(rows, dtype=np.float64).reshape(len(rows), n_channels)
     except ValueError:
         bad = next(k for k, row in enumerate(rows) if not _all_numbers(row))
         raise FormatError(f"{path}: frame {bad}: a value is not a number") from None
     if not np.isfinite(values).all():
         bad = int(np.flatnonzero(~np.isfinite(values).all(axis=1))[0])
         raise FormatError(f"{path}: frame {bad}: non-finite value")
-    return frame_time.group(1), values
+    discrepancies = []
+    if n_frames != len(rows):
+        discrepancies.append(f"Frames says {n_frames}, the file holds {len(rows)} rows")
+    return frame_time.group(1), values, discrepancies, dropped
 
 
 def _all_numbers(row: list[str]) -> bool:

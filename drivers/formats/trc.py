@@ -1,12 +1,18 @@
 """TRC (track row column, OpenSim and Motion Analysis): tab- or comma-separated, positions in metres.
 
-Layout: line 1 ``PathFileType  4  (X/Y/Z)  name``; line 2 the header keys (DataRate, CameraRate, NumFrames,
+Layout: line 1 ``PathFileType  4  (X/Y/Z)  name`` (its first separator, a tab, a semicolon or a comma, is the file's); line 2 the header keys (DataRate, CameraRate, NumFrames,
 NumMarkers, Units, OrigDataRate, OrigDataStartFrame, OrigNumFrames); line 3 their values; line 4 ``Frame#  Time``
 then each marker name over its three columns; line 5 ``X1 Y1 Z1 X2 ...``; then the rows (a blank line may come
 first). Blank cells are gaps (NaN). The rows are trusted over the header: a file whose NumFrames says 652 but
 holds 93 rows gives 93 frames, and ``meta["header_num_frames"]``/``meta["discrepancies"]`` say so. Frame numbers
-that skip are kept as gaps at their index; a last row cut short without its line end (a file truncated while
-written) is dropped and counted in ``meta["dropped_partial_rows"]``.
+that skip are kept as gaps at their index (at most `MAX_SKIPPED` in all); a last row cut short without its line
+end (a file truncated while written) is dropped and counted in ``meta["dropped_partial_rows"]``. What the header
+gets wrong is said once, as a warning on the ``livelaban.drivers.formats`` logger.
+
+What real tools write is taken: lines holding only white space or separators (OpenSim ends files with tab-only
+lines), CRLF, a UTF-8 BOM (or UTF-16 with its BOM, Excel's "Unicode text"), marker names with spaces, and decimal
+commas (``0,6997``) in tab- or semicolon-separated files, as a spreadsheet in a European locale saves them
+(``meta["decimal_comma"]``).
 
 TRC states no vertical axis. Files converted from lab C3D (like the shared pyomeca one) are Z-up, files prepared
 for OpenSim are often Y-up; the reader says "z" (``meta["up_axis_from"] = "default"``); replay's ``up=`` overrides.
@@ -18,12 +24,13 @@ from pathlib import Path
 
 import numpy as np
 from livelaban.drivers.formats import unit_scale_m
-from livelaban.drivers.formats._text import number, read_text
+from livelaban.drivers.formats._text import number, read_text, report, whole_number
 
 from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
 
 _HEADER_KEYS = ("DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units")
+MAX_SKIPPED = 100_000  # frame numbers a file may skip in all (14 min at 120 Hz) before it is refused
 
 
 def _cells(line: str, delimiter: str) -> list[str]:
@@ -46,18 +53,21 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
     first = lines[0]
     if not first.lstrip().lower().startswith("pathfiletype"):
         raise FormatError(f"{where} is not a TRC file (line 1 does not begin with PathFileType: {first[:40]!r})")
-    delimiter = "\t" if "\t" in first else ","
+    delimiter = next((d for d in ("\t", ";") if d in first), ",")
+    decimal_comma = False
     if len(lines) < 5:
         raise FormatError(f"{where} is truncated: a TRC header has 5 lines, the file has {len(lines)}")
 
     keys, values = _cells(lines[1], delimiter), _cells(lines[2], delimiter)
+    if delimiter != ",":
+        values = [v.replace(",", ".") for v in values]
     header = {k: v for k, v in zip(keys, values) if k}
     missing = [k for k in _HEADER_KEYS if k not in header]
     if missing:
         raise FormatError(f"{where}: TRC header lacks {missing}; it has {sorted(header)}")
     rate_hz = number(header["DataRate"], "DataRate", where)
-    if not rate_hz > 0:
-        raise FormatError(f"{where}: DataRate must be > 0, got {header['DataRate']!r}")
+    if not (rate_hz > 0 and rate_hz != float("inf")):
+        raise FormatError(f"{where}: DataRate must be a finite number > 0, got {header['DataRate']!r}")
     file_units = header["Units"]
     scale = unit_scale_m(units if units is not None else file_units, where)
 
@@ -73,7 +83,7 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
         raise FormatError(f"{where}: duplicate marker names {dup}")
     n_cols = 2 + 3 * n_markers
 
-    frame_numbers: list[float] = []
+    frame_numbers: list[int] = []
     times: list[float] = []
     rows: list[list[float]] = []
     dropped_partial = 0
@@ -81,6 +91,8 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
         line = lines[lineno]
         if not line.strip().strip(delimiter).strip():
             continue  # the blank line after the header, or trailing blank lines
+        if delimiter != "," and "," in line:
+            line, decimal_comma = line.replace(",", "."), True
         cells = _cells(line, delimiter)
         is_last = lineno == len(lines) - 1
         if is_last and not line.endswith(("\n", "\r")) and len(cells) < n_cols:
@@ -91,7 +103,7 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
                 f"{where} line {lineno + 1}: {len(cells)} cells, more than the {n_cols} the header describes"
             )
         cells = (cells + [""] * n_cols)[:n_cols]
-        frame_numbers.append(number(cells[0], "Frame#", f"{where} line {lineno + 1}"))
+        frame_numbers.append(whole_number(cells[0], "Frame#", f"{where} line {lineno + 1}"))
         times.append(number(cells[1], "Time", f"{where} line {lineno + 1}") if cells[1] else np.nan)
         try:
             rows.append([float(c) if c else np.nan for c in cells[2:]])
@@ -104,10 +116,16 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
     frames = np.asarray(frame_numbers)
     data = np.asarray(rows, dtype=np.float64).reshape(len(rows), n_markers, 3)
     first_frame = int(frames[0])
-    if np.any(frames != np.round(frames)) or np.any(np.diff(frames) <= 0):
-        raise FormatError(f"{where}: Frame# must be increasing integers, got {frame_numbers[:5]}...")
+    if np.any(np.diff(frames) <= 0):
+        k = int(np.flatnonzero(np.diff(frames) <= 0)[0])
+        raise FormatError(f"{where}: Frame# must increase, but {frame_numbers[k + 1]:g} follows {frame_numbers[k]:g}")
     offsets = (frames - first_frame).astype(np.int64)
     n_frames = int(offsets[-1]) + 1
+    if n_frames - len(rows) > MAX_SKIPPED:
+        raise FormatError(
+            f"{where}: Frame# runs from {first_frame} to {frame_numbers[-1]:g} over {len(rows)} rows, skipping "
+            f"more than {MAX_SKIPPED} frames"
+        )
     positions = np.full((n_frames, n_markers, 3), np.nan)
     positions[offsets] = data * scale
     times_s = np.asarray(times)
@@ -131,6 +149,7 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
         "units_used": units if units is not None else file_units,
         "scale_to_m": scale,
         "delimiter": delimiter,
+        "decimal_comma": decimal_comma,
         "header": header,
         "header_num_frames": int(header_frames) if header_frames.isdigit() else header_frames,
         "n_rows": len(rows),
@@ -138,6 +157,7 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
         "discrepancies": discrepancies,
         "up_axis_from": "default",
     }
+    report(where, discrepancies)
     return Recording(names, positions.astype(np.float32), rate_hz, first_frame, "z", str(path), times_s, meta)
 
 

@@ -22,7 +22,12 @@ writes it: a header of one ``KEY<TAB>value`` per line, then the data::
 Positions are millimetres (QTM exports 3D data in mm). A marker without data in a frame is written as
 ``0.000 0.000 0.000`` by QTM; the reader turns an all-zero triple, empty cells and ``NULL`` into NaN, and
 `write_tsv` writes gaps as zeros as QTM does. The rows are trusted over NO_OF_FRAMES (the difference goes to
-``meta["discrepancies"]``). QTM's default global frame is Z-up, so `up_axis` is "z".
+``meta["discrepancies"]``, and one warning on the ``livelaban.drivers.formats`` logger). QTM's default global frame
+is Z-up, so `up_axis` is "z".
+
+What real exports hold is taken: CRLF, a UTF-8 BOM (or UTF-16 with its BOM), lines of white space only, marker
+names with spaces, and decimal commas (``1493,211``), which QTM, Vicon and spreadsheets write in a European
+locale (``meta["decimal_comma"]``; a TSV has no other use for a comma in its numbers).
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 from livelaban.drivers.formats import unit_scale_m
-from livelaban.drivers.formats._text import number, read_text
+from livelaban.drivers.formats._text import number, read_text, report, whole_number
 
 from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
@@ -81,7 +86,7 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
     if len(set(names)) != len(names):
         raise FormatError(f"{where}: duplicate marker names {sorted({n for n in names if names.count(n) > 1})}")
     n_markers = len(names)
-    freq = (header["FREQUENCY"] or [""])[0].strip()
+    freq = (header["FREQUENCY"] or [""])[0].strip().replace(",", ".")
 
     has_frame_col = k < len(lines) and lines[k].split("\t", 1)[0].strip().lower() == "frame"
     if has_frame_col:
@@ -90,11 +95,14 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
     times: list[float] = []
     rows: list[list[float]] = []
     dropped_partial = 0
+    decimal_comma = False
     n_lead = 2 if has_frame_col else None
     for lineno in range(k, len(lines)):
         line = lines[lineno]
         if not line.strip():
             continue
+        if "," in line:
+            line, decimal_comma = line.replace(",", "."), True
         cells = [c.strip() for c in line.rstrip("\r\n").split("\t")]
         while cells and cells[-1] == "" and len(cells) > 3 * n_markers + (n_lead or 0):
             cells.pop()  # QTM ends lines with a tab
@@ -110,7 +118,7 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
             raise FormatError(f"{where} line {lineno + 1}: {len(cells)} cells, {n_cols} expected")
         ctx = f"{where} line {lineno + 1}"
         if n_lead:
-            frame_numbers.append(int(number(cells[0], "Frame", ctx)))
+            frame_numbers.append(whole_number(cells[0], "Frame", ctx))
             times.append(number(cells[1], "Time", ctx))
         values = []
         for c in cells[n_lead:]:
@@ -132,6 +140,8 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
         rate_hz = float(1.0 / np.median(np.diff(times_s)))
     else:
         rate_hz = float(freq)
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise FormatError(f"{where}: FREQUENCY {freq!r} and the time column give no rate (got {rate_hz!r} Hz)")
     first_frame = frame_numbers[0] if frame_numbers else 1
     if frame_numbers and list(np.diff(frame_numbers)) != [1] * (len(frame_numbers) - 1):
         raise FormatError(f"{where}: the Frame column must count up by one, got {frame_numbers[:5]}...")
@@ -148,6 +158,7 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
         "units": file_units,
         "units_used": units if units is not None else file_units,
         "scale_to_m": scale,
+        "decimal_comma": decimal_comma,
         "header": {key: "\t".join(v) for key, v in header.items() if key not in ("MARKER_NAMES",)},
         "file_version": (header.get("FILE_VERSION") or [""])[0].strip(),
         "events": events,
@@ -157,12 +168,13 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
         "discrepancies": discrepancies,
         "up_axis_from": "QTM default (Z up)",
     }
+    report(where, discrepancies)
     return Recording(names, (data * scale).astype(np.float32), rate_hz, first_frame, "z", str(path), times_s, meta)
 
 
 def _is_positive(text: str) -> bool:
     try:
-        return float(text) > 0
+        return math.isfinite(float(text)) and float(text) > 0
     except ValueError:
         return False
 
