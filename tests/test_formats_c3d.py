@@ -235,3 +235,33 @@ def test_wrong_extension_and_missing_file(tmp_path):
         read_recording(tmp_path / "absent.c3d")
     with pytest.raises(FormatError, match="skeleton= applies to .amc files only"):
         read_recording(_need(TENNIS), skeleton="86.asf")
+
+
+def _cut_with_header_frames(tmp_path, first: int, last: int, n_frames: int = 3) -> tuple[Path, Recording]:
+    """The c3d.org INT sample cut to its first `n_frames` frames, the header's first and last frame words set."""
+    import struct
+
+    raw = _need(C3D / "c3dorg_Sample01_Eb015pi.c3d").read_bytes()
+    out = bytearray(raw[: 10 * 512 + n_frames * (4 * 26 + 64) * 2])  # data from block 11, 26 points, 64 analog
+    out[6:10] = struct.pack("<2H", first, last)
+    path = tmp_path / f"cut_{first}_{last}.c3d"
+    path.write_bytes(bytes(out))
+    return path, read_c3d(C3D / "c3dorg_Sample01_Eb015pi.c3d")
+
+
+def test_header_frames_are_read_even_when_the_data_holds_more(tmp_path, caplog):
+    """ezc3d reads every frame the file's size allows (found by the fuzz): the header's frames are what is read."""
+    path, full = _cut_with_header_frames(tmp_path, 2, 3)
+    rec = read_c3d(path)
+    assert rec.n_frames == 2 and rec.first_frame == 2
+    np.testing.assert_array_equal(rec.positions, full.positions[:2])
+    said = "the header holds frames 2..3 (2 frames), the data section 3 frames"
+    assert rec.meta["discrepancies"] == [said] and said in caplog.text
+    path, _ = _cut_with_header_frames(tmp_path, 1, 3)
+    assert read_c3d(path).meta["discrepancies"] == []
+
+
+def test_header_whose_last_frame_precedes_its_first_is_refused(tmp_path):
+    path, _ = _cut_with_header_frames(tmp_path, 5, 3)
+    with pytest.raises(FormatError, match=r"header's frames run from 5 to 3: no frame"):
+        read_c3d(path)

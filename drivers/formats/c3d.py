@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from livelaban.drivers.formats import LENGTH_UNITS_M
+from livelaban.drivers.formats._text import report
 
 from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
@@ -77,7 +78,9 @@ def _check_file(path: Path) -> dict:
         if n_used != words[1]:
             raise FormatError(f"{str(path)!r}: POINT:USED says {n_used} points, the header says {words[1]}")
     info = {"n_points": n_points, "n_analog": n_analog, "first": first, "last": last, "processor": proc}
-    n_frames = last - first + 1 if last >= first else 0
+    if last < first:
+        raise FormatError(f"{str(path)!r}: the C3D header's frames run from {first} to {last}: no frame")
+    n_frames = last - first + 1
     if n_points + n_analog > 0 and n_frames > 0 and last < 0xFFFF:
         if data_block < 2:
             raise FormatError(f"{str(path)!r}: bad C3D data block pointer {data_block}")
@@ -216,7 +219,20 @@ def read_c3d(path: str | Path, *, units: str | None = None) -> Recording:
         raise FormatError(f"ezc3d cannot read {str(path)!r}: {type(exc).__name__}: {exc}") from exc
     params = c3d["parameters"]
     points = np.asarray(c3d["data"]["points"])  # [4, n_points, n_frames]
+    residuals = c3d["data"]["meta_points"].get("residuals")
     n_points, n_frames = points.shape[1], points.shape[2]
+    discrepancies = []
+    promised = header["last"] - header["first"] + 1
+    if header["last"] != 0xFFFF and n_frames != promised:  # 0xFFFF: a long take, counted by POINT:FRAMES
+        if n_frames < promised:
+            raise FormatError(f"{str(path)!r}: ezc3d read {n_frames} frames, the C3D header promises {promised}")
+        discrepancies.append(
+            f"the header holds frames {header['first']}..{header['last']} ({promised} frames), "
+            f"the data section {n_frames} frames"
+        )  # ezc3d reads as many frames as the file's size allows; the header says which are the take's
+        points, n_frames = points[:, :, :promised], promised
+        if residuals is not None and np.size(residuals):
+            residuals = np.asarray(residuals)[:, :, :promised]
     names, renamed = _labels(params, n_points)
 
     file_units = str((_param(params, "POINT", "UNITS") or ["mm"])[0]).strip()
@@ -239,7 +255,6 @@ def read_c3d(path: str | Path, *, units: str | None = None) -> Recording:
         first_frame = words[0] + (words[1] << 16 if len(words) > 1 else 0)
 
     xyz = np.transpose(points[:3], (2, 1, 0)).astype(np.float64)  # [n_frames, n_points, 3]
-    residuals = c3d["data"]["meta_points"].get("residuals")
     invalid = np.zeros((n_frames, n_points), dtype=bool)
     if residuals is not None and np.size(residuals):
         invalid = np.asarray(residuals)[0].T < 0
@@ -266,7 +281,9 @@ def read_c3d(path: str | Path, *, units: str | None = None) -> Recording:
         "labels_renamed": renamed,
         "manufacturer": str(company[0]).strip() if company else "",
         "subjects": [str(s).strip() for s in subjects] if subjects else [],
+        "discrepancies": discrepancies,
     }
+    report(repr(str(path)), discrepancies)
     return Recording(names, positions, rate_hz, first_frame, up_axis, str(path), None, meta)
 
 
