@@ -264,3 +264,34 @@ def test_asf_amc_crlf_bom_tabs_and_trailing_blank_lines(tmp_path):
     expect = np.array([[[1, 2, 3], [1, 12, 3]], [[1, 2, 3], [11, 2, 3]]]) * inch  # arm turned 90° about z, then 0°
     np.testing.assert_allclose(rec.positions, expect, atol=1e-6)
     assert read_recording(amc).marker_names == rec.marker_names  # found beside it: the only .asf there
+
+
+def test_windows_1252_text_with_an_ellipsis_is_one_line_not_two(tmp_path):
+    """Found by the fuzz: byte 0x85 ("…" in Windows-1252, NEL once decoded) and \\x0b, \\x0c split lines for
+    `str.splitlines`; a file's lines end only at CR, LF or CRLF."""
+    text = _trc().replace("quirk.trc", "C:\\essais…\\quirk.trc").replace("L.ASIS", "Épaule…")
+    rec = read_trc(_write(tmp_path, "a.trc", text, "cp1252"))
+    assert rec.marker_names == ("R ASIS", "Épaule…")
+    np.testing.assert_array_equal(rec.positions, (MM / 1000.0).astype(np.float32))
+    tsv = _tsv().replace("DESCRIPTION\t--", "DESCRIPTION\tessai 3…\x0bvue\x0cface")
+    rec = read_tsv(_write(tmp_path, "a.tsv", tsv, "cp1252"))
+    assert rec.meta["header"]["DESCRIPTION"] == "essai 3…\x0bvue\x0cface"
+    _assert_values(rec)
+
+
+def test_old_mac_cr_only_line_ends(tmp_path):
+    _assert_values(read_trc(_write(tmp_path, "a.trc", _trc(eol="\r"))))
+    _assert_values(read_tsv(_write(tmp_path, "a.tsv", _tsv(eol="\r"))))
+    rec = read_bvh(_write(tmp_path, "a.bvh", _BVH.replace("{frames}", "2").replace("\n", "\r")), units="cm")
+    np.testing.assert_allclose(rec.positions[1, 2], [0.51, 0.90, 0.03], atol=1e-6)
+
+
+@pytest.mark.parametrize("cell", ["1e3086759", "-inf", "Infinity", "1e42"])
+def test_infinite_coordinates_refused_with_their_line(tmp_path, cell):
+    """Found by the fuzz: a coordinate too large for a float (or for float32 metres) read as inf."""
+    text = _trc().replace("\t400\t", f"\t{cell}\t")
+    with pytest.raises(FormatError, match=r"a.trc' line 7: a coordinate is not finite"):
+        read_trc(_write(tmp_path, "a.trc", text))
+    text = _tsv().replace("\t400\t", f"\t{cell}\t")
+    with pytest.raises(FormatError, match=r"a.tsv' line 13: a coordinate is not finite"):
+        read_tsv(_write(tmp_path, "a.tsv", text))

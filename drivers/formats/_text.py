@@ -15,8 +15,9 @@ _UTF16_BOMS = (codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)
 
 
 def read_text(path: Path, kind: str) -> str:
-    """The text of the `kind` file at `path`: UTF-8 (a BOM dropped), else Latin-1; UTF-16 when it starts with
-    a UTF-16 byte-order mark (Excel's "Unicode text").
+    """The text of the `kind` file at `path`: UTF-8 (a BOM dropped), else Windows-1252 (what Windows tools in
+    western locales write), else Latin-1; UTF-16 when it starts with a UTF-16 byte-order mark (Excel's "Unicode
+    text").
 
     Raises:
         FormatError: the file is missing, unreadable, empty (or only white space) or binary (NUL bytes).
@@ -44,10 +45,21 @@ def decode_text(raw: bytes, where: str, kind: str) -> str:
         raise FormatError(f"{where} is empty, not a {kind} file")
     if b"\x00" in raw:
         raise FormatError(f"{where} holds binary data (NUL bytes), not a {kind} text file")
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError:
-        return raw.decode("latin-1")
+    for encoding in ("utf-8", "cp1252"):
+        try:
+            return raw.decode(encoding)
+        except UnicodeDecodeError:
+            pass
+    return raw.decode("latin-1")
+
+
+def split_lines(text: str) -> list[str]:
+    """The lines of `text`, ended by CRLF, LF or CR only (`str.splitlines` also ends them at \\x0b, \\x0c, \\x1c-\\x1e,
+    U+0085 and U+2028, which a text viewer shows inside a line); a last empty line is not one."""
+    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    return lines
 
 
 def number(text: str, what: str, where: str) -> float:

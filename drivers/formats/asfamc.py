@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from livelaban.drivers.formats._text import read_text
+from livelaban.drivers.formats._text import read_text, split_lines
 from livelaban.drivers.formats.bvh import LENGTH_UNITS_M, length_unit, rotation_matrices
 
 from livelaban.capture.frame import Recording
@@ -239,7 +239,7 @@ def _dof_matrices(axes: str, angles_rad: np.ndarray) -> np.ndarray:
 def _parse_asf(text: str, path: Path) -> Skeleton:
     sections: dict[str, list[tuple[int, list[str]]]] = {}
     current = None
-    for number, raw in enumerate(text.splitlines(), 1):
+    for number, raw in enumerate(split_lines(text), 1):
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
@@ -417,7 +417,7 @@ def _parse_amc(text: str, path: Path, skeleton: Skeleton) -> tuple[list[int], di
     rows: list[list[str]] = []
     seen: set[str] = set()
     row: list[str] = []
-    for line_no, raw in enumerate(text.splitlines(), 1):
+    for line_no, raw in enumerate(split_lines(text), 1):
         line = raw.strip()
         if not line or line[0] == "#":
             continue

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from livelaban.drivers.formats._text import read_text, report
+from livelaban.drivers.formats._text import read_text, report, split_lines
 
 from livelaban.capture.frame import Recording
 from livelaban.errors import ConfigError, FormatError
@@ -125,6 +125,7 @@ def read_bvh(path: str | Path, *, units: str | None = None) -> Recording:
 
 
 def _read_bvh_text(text: str, path: Path, units: str | None) -> Recording:
+    text = "\n".join(split_lines(text)) + ("\n" if text.endswith(("\n", "\r")) else "")  # CR, CRLF -> LF
     match = re.search(r"^[ \t]*MOTION[ \t]*\r?$", text, re.MULTILINE)
     if match is None:
         raise FormatError(f"{path}: no MOTION section (not a BVH file, or truncated)")
@@ -262,7 +263,7 @@ def _number(text: str, path: Path, what: str) -> float:
 def _parse_motion(text: str, n_channels: int, path: Path) -> tuple[str, np.ndarray, list[str], int]:
     """The Frame Time as printed, the ``[n_rows, n_channels]`` channel values, what ``Frames:`` got wrong, and
     how many cut last rows were dropped."""
-    lines = [ln for ln in text.splitlines() if ln.strip()]
+    lines = [ln for ln in split_lines(text) if ln.strip()]
     if len(lines) < 2:
         raise FormatError(f"{path}: MOTION section lacks 'Frames:' and 'Frame Time:' (truncated)")
     frames = _FRAMES.match(lines[0].strip())

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 from livelaban.drivers.formats import unit_scale_m
-from livelaban.drivers.formats._text import number, read_text, report, whole_number
+from livelaban.drivers.formats._text import number, read_text, report, split_lines, whole_number
 
 from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
@@ -34,7 +34,7 @@ MAX_SKIPPED = 100_000  # frame numbers a file may skip in all (14 min at 120 Hz)
 
 
 def _cells(line: str, delimiter: str) -> list[str]:
-    return [c.strip() for c in line.rstrip("\r\n").split(delimiter)]
+    return [c.strip() for c in line.split(delimiter)]
 
 
 def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
@@ -49,7 +49,8 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
     """
     path = Path(path)
     where = repr(str(path))
-    lines = read_text(path, "TRC").splitlines(keepends=True)
+    text = read_text(path, "TRC")
+    lines, terminated = split_lines(text), text.endswith(("\n", "\r"))
     first = lines[0]
     if not first.lstrip().lower().startswith("pathfiletype"):
         raise FormatError(f"{where} is not a TRC file (line 1 does not begin with PathFileType: {first[:40]!r})")
@@ -86,6 +87,7 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
     frame_numbers: list[int] = []
     times: list[float] = []
     rows: list[list[float]] = []
+    row_lines: list[int] = []
     dropped_partial = 0
     for lineno in range(5, len(lines)):
         line = lines[lineno]
@@ -95,7 +97,7 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
             line, decimal_comma = line.replace(",", "."), True
         cells = _cells(line, delimiter)
         is_last = lineno == len(lines) - 1
-        if is_last and not line.endswith(("\n", "\r")) and len(cells) < n_cols:
+        if is_last and not terminated and len(cells) < n_cols:
             dropped_partial += 1
             continue
         if len(cells) > n_cols and any(cells[n_cols:]):
@@ -105,6 +107,9 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
         cells = (cells + [""] * n_cols)[:n_cols]
         frame_numbers.append(whole_number(cells[0], "Frame#", f"{where} line {lineno + 1}"))
         times.append(number(cells[1], "Time", f"{where} line {lineno + 1}") if cells[1] else np.nan)
+        if np.isinf(times[-1]):
+            raise FormatError(f"{where} line {lineno + 1}: Time is not a finite number: {cells[1]!r}")
+        row_lines.append(lineno + 1)
         try:
             rows.append([float(c) if c else np.nan for c in cells[2:]])
         except ValueError:
@@ -128,6 +133,10 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
         )
     positions = np.full((n_frames, n_markers, 3), np.nan)
     positions[offsets] = data * scale
+    positions = positions.astype(np.float32)
+    if np.isinf(positions).any():
+        row = int(np.flatnonzero(np.isinf(positions[offsets]).any(axis=(1, 2)))[0])
+        raise FormatError(f"{where} line {row_lines[row]}: a coordinate is not finite (or too large for metres)")
     times_s = np.asarray(times)
     if np.isnan(times_s).any() or n_frames != len(rows):
         # fill skipped frames and blank times from the rate, anchored at the first stated time
@@ -158,7 +167,7 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
         "up_axis_from": "default",
     }
     report(where, discrepancies)
-    return Recording(names, positions.astype(np.float32), rate_hz, first_frame, "z", str(path), times_s, meta)
+    return Recording(names, positions, rate_hz, first_frame, "z", str(path), times_s, meta)
 
 
 def _is_float(text: str) -> bool:

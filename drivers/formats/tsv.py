@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 from livelaban.drivers.formats import unit_scale_m
-from livelaban.drivers.formats._text import number, read_text, report, whole_number
+from livelaban.drivers.formats._text import number, read_text, report, split_lines, whole_number
 
 from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
@@ -57,13 +57,14 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
     """
     path = Path(path)
     where = repr(str(path))
-    lines = read_text(path, "QTM TSV").splitlines(keepends=True)
+    text = read_text(path, "QTM TSV")
+    lines, terminated = split_lines(text), text.endswith(("\n", "\r"))
 
     header: dict[str, list[str]] = {}
     events: list[list[str]] = []
     k = 0
     while k < len(lines):
-        cells = lines[k].rstrip("\r\n").split("\t")
+        cells = lines[k].split("\t")
         key = cells[0].strip()
         if not key.isupper() or not key.replace("_", "").isalpha():
             break  # the data (or its "Frame Time ..." row) begins
@@ -94,6 +95,7 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
     frame_numbers: list[int] = []
     times: list[float] = []
     rows: list[list[float]] = []
+    row_lines: list[int] = []
     dropped_partial = 0
     decimal_comma = False
     n_lead = 2 if has_frame_col else None
@@ -103,7 +105,7 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
             continue
         if "," in line:
             line, decimal_comma = line.replace(",", "."), True
-        cells = [c.strip() for c in line.rstrip("\r\n").split("\t")]
+        cells = [c.strip() for c in line.split("\t")]
         while cells and cells[-1] == "" and len(cells) > 3 * n_markers + (n_lead or 0):
             cells.pop()  # QTM ends lines with a tab
         if n_lead is None:  # no header row: 3n cells, or Frame and Time then 3n
@@ -112,7 +114,7 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
                 raise FormatError(f"{where} line {lineno + 1}: {len(cells)} cells do not fit {n_markers} markers")
         n_cols = n_lead + 3 * n_markers
         if len(cells) != n_cols:
-            if lineno == len(lines) - 1 and not line.endswith(("\n", "\r")) and len(cells) < n_cols:
+            if lineno == len(lines) - 1 and not terminated and len(cells) < n_cols:
                 dropped_partial += 1
                 continue
             raise FormatError(f"{where} line {lineno + 1}: {len(cells)} cells, {n_cols} expected")
@@ -120,6 +122,9 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
         if n_lead:
             frame_numbers.append(whole_number(cells[0], "Frame", ctx))
             times.append(number(cells[1], "Time", ctx))
+            if not math.isfinite(times[-1]):
+                raise FormatError(f"{ctx}: Time is not a finite number: {cells[1]!r}")
+        row_lines.append(lineno + 1)
         values = []
         for c in cells[n_lead:]:
             values.append(math.nan if c.lower() in _MISSING else number(c, "a coordinate", ctx))
@@ -169,7 +174,11 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
         "up_axis_from": "QTM default (Z up)",
     }
     report(where, discrepancies)
-    return Recording(names, (data * scale).astype(np.float32), rate_hz, first_frame, "z", str(path), times_s, meta)
+    positions = (data * scale).astype(np.float32)
+    if np.isinf(positions).any():
+        row = int(np.flatnonzero(np.isinf(positions).any(axis=(1, 2)))[0])
+        raise FormatError(f"{where} line {row_lines[row]}: a coordinate is not finite (or too large for metres)")
+    return Recording(names, positions, rate_hz, first_frame, "z", str(path), times_s, meta)
 
 
 def _is_positive(text: str) -> bool:
