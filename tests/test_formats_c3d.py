@@ -265,3 +265,18 @@ def test_header_whose_last_frame_precedes_its_first_is_refused(tmp_path):
     path, _ = _cut_with_header_frames(tmp_path, 5, 3)
     with pytest.raises(FormatError, match=r"header's frames run from 5 to 3: no frame"):
         read_c3d(path)
+
+
+@pytest.mark.parametrize("group_param", [b"\x06\x05LABELS", b"\x06\x02FORMAT", b"\x05\x02UNITS"])
+def test_char_parameter_without_dimensions_is_refused_not_a_crash(tmp_path, group_param):
+    """Found by the fuzz: ezc3d 1.x dies of a segmentation fault on a char parameter with 0 dimensions (a
+    ROTATION:LABELS whose dimension count byte was hit); the parameter walk refuses it first."""
+    path = tmp_path / "small.c3d"
+    rec = read_c3d(_need(TENNIS))
+    write_c3d(path, Recording(rec.marker_names[:3], rec.positions[:4, :3], rec.rate_hz))
+    raw = bytearray(path.read_bytes())
+    k = raw.index(group_param + b"\x07\x00\xff\x02") + len(group_param) + 3  # its dimension count: 2 -> 0
+    raw[k] = 0
+    path.write_bytes(bytes(raw))
+    with pytest.raises(FormatError, match=r"C3D parameter '\w+' at byte \d+ is text without dimensions"):
+        read_c3d(path)

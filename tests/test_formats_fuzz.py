@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import os
+import random
 import re
 import shutil
 import signal
@@ -65,15 +66,18 @@ class Seed:
 
 
 class Case:
-    """One mutated file: `kind` of mutation of `seed` at `where`, giving `data`; shown without its bytes."""
+    """One mutated file: the `kind` of mutation of `seed` made from `number`, at `where`, giving `data`."""
 
-    def __init__(self, parts: tuple) -> None:
-        self.seed, self.kind, self.where, self.data = parts
+    def __init__(self, seed: Seed, kind: str, number: int, where, data: bytes) -> None:
+        self.seed, self.kind, self.number, self.where, self.data = seed, kind, number, where, data
 
     def __repr__(self) -> str:
-        seed, kind, where, data = self.seed, self.kind, self.where, self.data
+        seed, data = self.seed, self.data
         same = next((k for k in range(min(len(data), len(seed.data))) if data[k] != seed.data[k]), None)
-        return f"<{kind} of {seed!r} at {where}: {len(data)} bytes, first change at {same}: {data[same or 0:][:24]!r}>"
+        return (
+            f"<{self.kind} #{self.number} of {seed!r} at {self.where}: {len(data)} bytes, first change at {same}: "
+            f"{data[same or 0 :][:24]!r}>"
+        )
 
     def _repr_pretty_(self, p, cycle) -> None:  # what hypothesis prints for a failing case
         p.text(repr(self))
@@ -273,39 +277,43 @@ def _check_read(rec: Recording, seed: Seed, kind: str, where, data: bytes, holds
             assert _same(rec.positions[idx], seed.rec.positions[k]), f"seed frame {k} (untouched) reads otherwise"
 
 
+KINDS = ("truncate", "flip", "insert", "delete", "repeat", "splice")
+
+
 def mutations(seeds: list[Seed]):
-    return _mutations(seeds).map(Case)
+    """Cases drawn as (seed, kind, random seed): three hypothesis choices a case, the mutation itself made by
+    `random.Random`, so that a case costs hypothesis little (shrinking then works on the seed number only)."""
+    return st.builds(_mutate, st.sampled_from(seeds), st.sampled_from(KINDS), st.integers(0, 2**32 - 1), st.just(seeds))
 
 
-@st.composite
-def _mutations(draw, seeds: list[Seed]):
-    seed = draw(st.sampled_from(seeds))
+def _mutate(seed: Seed, kind: str, number: int, seeds: list[Seed]) -> Case:
+    rng = random.Random(number)
     data, n = seed.data, len(seed.data)
-    kind = draw(st.sampled_from(["truncate", "flip", "flip", "insert", "delete", "repeat", "splice"]))
     if kind == "truncate":
-        at = draw(st.integers(0, n - 1))
-        return seed, kind, at, data[:at]
+        at = rng.randrange(n)
+        return Case(seed, kind, number, at, data[:at])
     if kind == "flip":  # one to three bytes replaced, within 8 bytes of each other
-        at = draw(st.integers(0, n - 1))
-        touched = sorted({at, *(min(n - 1, at + draw(st.integers(1, 8))) for _ in range(draw(st.integers(0, 2))))})
+        at = rng.randrange(n)
+        touched = sorted({at, *(min(n - 1, at + rng.randint(1, 8)) for _ in range(rng.randint(0, 2)))})
         out = bytearray(data)
         for k in touched:
-            out[k] = draw(st.integers(0, 255))
-        return seed, kind, tuple(touched), bytes(out)
-    at = draw(st.integers(0, n))
+            out[k] = rng.randrange(256)
+        return Case(seed, kind, number, tuple(touched), bytes(out))
+    at = rng.randint(0, n)
     if kind == "insert":
-        token = draw(st.sampled_from(TOKENS) | st.binary(min_size=1, max_size=8))
-        return seed, kind, at, data[:at] + token + data[at:]
+        token = rng.choice(TOKENS) if rng.random() < 0.7 else rng.randbytes(rng.randint(1, 8))
+        return Case(seed, kind, number, at, data[:at] + token + data[at:])
     if kind in ("delete", "repeat"):
-        span = draw(st.integers(1, 64))
-        return seed, kind, at, data[:at] + (data[at : at + span] if kind == "repeat" else b"") + data[at + span :]
-    other = draw(st.sampled_from(seeds))  # splice: one file's head on another's body, near their data starts
-    if draw(st.booleans()):
-        at = max(0, min(n, seed.data_start + draw(st.integers(-64, 64))))
-        cut = max(0, min(len(other.data), other.data_start + draw(st.integers(-64, 64))))
+        span = rng.randint(1, 64)
+        tail = (data[at : at + span] if kind == "repeat" else b"") + data[at + span :]
+        return Case(seed, kind, number, at, data[:at] + tail)
+    other = rng.choice(seeds)  # splice: one file's head on another's body, mostly near their data starts
+    if rng.random() < 0.5:
+        at = max(0, min(n, seed.data_start + rng.randint(-64, 64)))
+        cut = max(0, min(len(other.data), other.data_start + rng.randint(-64, 64)))
     else:
-        cut = draw(st.integers(0, len(other.data)))
-    return seed, kind, at, data[:at] + other.data[cut:]
+        cut = rng.randint(0, len(other.data))
+    return Case(seed, kind, number, at, data[:at] + other.data[cut:])
 
 
 def _fuzz(scratch: Path, seeds: list[Seed], read, holds, case: Case) -> None:
@@ -322,10 +330,12 @@ def _text(data: bytes) -> str:
     if data.startswith((b"\xff\xfe", b"\xfe\xff")):
         return data.decode("utf-16")
     data = data.removeprefix(b"\xef\xbb\xbf")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError:
-        return data.decode("latin-1")
+    for encoding in ("utf-8", "cp1252"):
+        try:
+            return data.decode(encoding)
+        except UnicodeDecodeError:
+            pass
+    return data.decode("latin-1")
 
 
 def _lines(data: bytes) -> list[str]:

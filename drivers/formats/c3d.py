@@ -133,6 +133,8 @@ def _walk_parameters(path: Path, section: bytes, order: str, n_blocks: int) -> d
             n_dims = section[body + 1]
             if ptype not in _PARAM_TYPES or n_dims > 7 or body + 2 + n_dims > stop:
                 raise FormatError(f"{where}: malformed C3D parameter {name!r} at byte {pos} (type {ptype})")
+            if ptype == -1 and n_dims == 0:  # ezc3d 1.x crashes (SIGSEGV) or misreads on such a parameter
+                raise FormatError(f"{where}: C3D parameter {name!r} at byte {pos} is text without dimensions")
             dims = tuple(section[body + 2 + i] for i in range(n_dims))
             data_end = body + 2 + n_dims + int(np.prod(dims, dtype=np.int64)) * abs(ptype)
             if data_end + 1 > stop or data_end + 1 + section[data_end] > stop:
