@@ -280,3 +280,35 @@ def test_char_parameter_without_dimensions_is_refused_not_a_crash(tmp_path, grou
     path.write_bytes(bytes(raw))
     with pytest.raises(FormatError, match=r"C3D parameter '\w+' at byte \d+ is text without dimensions"):
         read_c3d(path)
+
+
+@pytest.mark.parametrize("param", [b"\x06\x01LABELS", b"\x05\x01UNITS", b"\x08\x01Y_SCREEN", b"\x0c\x01DESCRIPTIONS"])
+def test_text_parameter_stored_as_numbers_is_refused(tmp_path, param):
+    """Found by the fuzz: POINT:LABELS stored as bytes (its type byte hit) gave a numpy ValueError."""
+    path = tmp_path / "small.c3d"
+    rec = read_c3d(_need(TENNIS))
+    write_c3d(path, Recording(rec.marker_names[:3], rec.positions[:4, :3], rec.rate_hz))
+    raw = bytearray(path.read_bytes())
+    k = raw.index(param) + len(param) + 2  # its type: -1 (char) -> 1 (byte), the same size
+    assert raw[k] == 0xFF
+    raw[k] = 1
+    path.write_bytes(bytes(raw))
+    name = param[2:].decode()
+    if name == "DESCRIPTIONS":  # not read: the file reads, with its labels
+        assert read_c3d(path).marker_names == rec.marker_names[:3]
+        return
+    with pytest.raises(FormatError, match=rf"POINT:{name} is not text"):
+        read_c3d(path)
+
+
+def test_numeric_parameter_stored_as_text_is_refused(tmp_path):
+    path = tmp_path / "small.c3d"
+    rec = read_c3d(_need(TENNIS))
+    write_c3d(path, Recording(rec.marker_names[:3], rec.positions[:4, :3], rec.rate_hz, first_frame=7))
+    raw = bytearray(path.read_bytes())
+    k = raw.index(b"\x12\x04ACTUAL_START_FIELD") + 22  # its type: 2 (int16) -> -1 (char), dims (4,)
+    assert raw[k : k + 3] == b"\x02\x01\x02"
+    raw[k : k + 3] = b"\xff\x01\x04"
+    path.write_bytes(bytes(raw))
+    with pytest.raises(FormatError, match=r"TRIAL:ACTUAL_START_FIELD is not a number"):
+        read_c3d(path)

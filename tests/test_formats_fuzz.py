@@ -7,7 +7,9 @@ rows up to the cut, a file flipped in its data section gives every untouched row
 Anything else (another exception, a hang past `HANG_S`, a short or shifted read) fails. Cases run on files in
 ``/dev/shm`` where it exists (a page-cache write costs 0.2 ms there, several ms on this machine's disk).
 
-``LIVELABAN_FUZZ_EXAMPLES`` sets the cases per reader (10 000 by default).
+``LIVELABAN_FUZZ_CASES`` sets the cases per reader (10 000 by default). Hypothesis draws one number per example
+and `random.Random` makes `PER_EXAMPLE` cases from it: a hypothesis example costs about as much as a case, so
+this keeps the whole fuzz within its time. A failing case is reported with its seed file, mutation and number.
 """
 
 from __future__ import annotations
@@ -29,17 +31,20 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from livelaban.drivers.formats import read_recording
 from livelaban.drivers.formats.asfamc import read_amc, read_asf
-from livelaban.drivers.formats.c3d import read_c3d
-from livelaban.drivers.formats.tsv import write_tsv
+from livelaban.drivers.formats.bvh import read_bvh
+from livelaban.drivers.formats.c3d import read_c3d, write_c3d
+from livelaban.drivers.formats.trc import read_trc
+from livelaban.drivers.formats.tsv import read_tsv, write_tsv
 
 from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-EXAMPLES = int(os.environ.get("LIVELABAN_FUZZ_EXAMPLES", "10000"))
+CASES = int(os.environ.get("LIVELABAN_FUZZ_CASES", "10000"))
+PER_EXAMPLE = 10
 HANG_S = 10.0
 FUZZ = settings(
-    max_examples=EXAMPLES,
+    max_examples=-(-CASES // PER_EXAMPLE),
     deadline=None,
     database=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much],
@@ -280,12 +285,6 @@ def _check_read(rec: Recording, seed: Seed, kind: str, where, data: bytes, holds
 KINDS = ("truncate", "flip", "insert", "delete", "repeat", "splice")
 
 
-def mutations(seeds: list[Seed]):
-    """Cases drawn as (seed, kind, random seed): three hypothesis choices a case, the mutation itself made by
-    `random.Random`, so that a case costs hypothesis little (shrinking then works on the seed number only)."""
-    return st.builds(_mutate, st.sampled_from(seeds), st.sampled_from(KINDS), st.integers(0, 2**32 - 1), st.just(seeds))
-
-
 def _mutate(seed: Seed, kind: str, number: int, seeds: list[Seed]) -> Case:
     rng = random.Random(number)
     data, n = seed.data, len(seed.data)
@@ -316,11 +315,26 @@ def _mutate(seed: Seed, kind: str, number: int, seeds: list[Seed]) -> Case:
     return Case(seed, kind, number, at, data[:at] + other.data[cut:])
 
 
-def _fuzz(scratch: Path, seeds: list[Seed], read, holds, case: Case) -> None:
-    seed, kind, where, data = case.seed, case.kind, case.where, case.data
-    rec = _run(scratch / f"case{seed.suffix}", data, read)
-    if rec is not None:
-        _check_read(rec, seed, kind, where, data, holds)
+def _fuzz(scratch: Path, seeds: list[Seed], read, holds) -> None:
+    """`CASES` mutations of `seeds` through `read(path, seed)`, each checked; the count is asserted."""
+    done = []
+
+    @FUZZ
+    @given(st.integers(0, 2**32 - 1))
+    def run(number):
+        rng = random.Random(number)
+        for _ in range(PER_EXAMPLE):
+            case = _mutate(rng.choice(seeds), rng.choice(KINDS), rng.getrandbits(32), seeds)
+            try:
+                rec = _run(scratch / f"case{case.seed.suffix}", case.data, lambda path: read(path, case.seed))
+                if rec is not None:
+                    _check_read(rec, case.seed, case.kind, case.where, case.data, holds)
+            except Exception as exc:
+                raise AssertionError(f"{case!r}: {type(exc).__name__}: {exc}") from exc
+            done.append(case.kind)
+
+    run()
+    assert len(done) >= CASES and set(done) == set(KINDS), (len(done), sorted(set(done)))
 
 
 # --- what a file holds, counted from its bytes -----------------------------------------------------------------
@@ -417,34 +431,19 @@ def _write(scratch: Path, name: str, data: bytes) -> Path:
 
 
 def test_fuzz_trc(scratch, trc_seeds):
-    @FUZZ
-    @given(mutations(trc_seeds))
-    def run(case):
-        _fuzz(scratch, trc_seeds, read_recording, _holds_trc, case)
-
-    run()
+    _fuzz(scratch, trc_seeds, lambda path, seed: read_trc(path), _holds_trc)
 
 
 def test_fuzz_tsv(scratch):
     seeds = _tsv_seeds(scratch)
 
-    @FUZZ
-    @given(mutations(seeds))
-    def run(case):
-        _fuzz(scratch, seeds, read_recording, _holds_tsv, case)
-
-    run()
+    _fuzz(scratch, seeds, lambda path, seed: read_tsv(path), _holds_tsv)
 
 
 def test_fuzz_bvh(scratch):
     seeds = _bvh_seeds(scratch)
 
-    @FUZZ
-    @given(mutations(seeds))
-    def run(case):
-        _fuzz(scratch, seeds, read_recording, _holds_bvh, case)
-
-    run()
+    _fuzz(scratch, seeds, lambda path, seed: read_bvh(path), _holds_bvh)
 
 
 def test_fuzz_asf(scratch, asf_text):
@@ -470,12 +469,7 @@ def test_fuzz_asf(scratch, asf_text):
         skel = read_asf(path)
         return Recording(("root", *skel.bones), np.zeros((1, 1 + len(skel.bones), 3)), 120.0)
 
-    @FUZZ
-    @given(mutations(seeds))
-    def run(case):
-        _fuzz(scratch, seeds, read, holds, case)
-
-    run()
+    _fuzz(scratch, seeds, lambda path, seed: read(path), holds)
 
 
 def test_fuzz_amc(scratch, asf_text):
@@ -491,12 +485,7 @@ def test_fuzz_amc(scratch, asf_text):
                   spans=_amc_spans(data))
         )  # fmt: skip
 
-    @FUZZ
-    @given(mutations(seeds))
-    def run(case):
-        _fuzz(scratch, seeds, lambda p: read_amc(p, skeleton=skeletons[case.seed.name]), _holds_amc, case)
-
-    run()
+    _fuzz(scratch, seeds, lambda path, seed: read_amc(path, skeleton=skeletons[seed.name]), _holds_amc)
 
 
 def _c3d_cut(path: Path, n_frames: int) -> bytes:
@@ -511,8 +500,6 @@ def _c3d_cut(path: Path, n_frames: int) -> bytes:
 
 
 def test_fuzz_c3d(scratch):
-    from livelaban.drivers.formats.c3d import write_c3d
-
     seeds = []
     for name in ("c3dorg_Sample01_Eb015pi", "c3dorg_Sample01_Eb015pr", "ktk_kinematics_tennis_serve"):
         data = _c3d_cut(DATA / "c3d" / f"{name}.c3d", 3)
@@ -530,9 +517,4 @@ def test_fuzz_c3d(scratch):
         spans[-1] = (spans[-1][0], len(data))  # a cut past the last frame (its block's padding) loses nothing
         built.append(Seed(name, ".c3d", data, rec, start, spans, False))
 
-    @FUZZ
-    @given(mutations(built))
-    def run(case):
-        _fuzz(scratch, built, read_c3d, _holds_c3d, case)
-
-    run()
+    _fuzz(scratch, built, lambda path, seed: read_c3d(path), _holds_c3d)

@@ -165,14 +165,36 @@ def _param(params, group: str, name: str, default=None):
         return default
 
 
-def _labels(params, n_points: int) -> tuple[list[str], int]:
+def _text(params, group: str, name: str, where: str) -> list[str] | None:
+    """A char parameter's strings (None when absent); `FormatError` when the file stores it as numbers."""
+    value = _param(params, group, name)
+    if value is None:
+        return None
+    if isinstance(value, str):
+        return [value]
+    if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
+        return list(value)
+    raise FormatError(f"{where}: C3D parameter {group}:{name} is not text")
+
+
+def _numbers(params, group: str, name: str, where: str) -> np.ndarray | None:
+    """A numeric parameter's values, flat (None when absent); `FormatError` when the file stores it as text."""
+    value = _param(params, group, name)
+    if value is None:
+        return None
+    if isinstance(value, (str, list, tuple)) and any(isinstance(v, str) for v in np.ravel(value)):
+        raise FormatError(f"{where}: C3D parameter {group}:{name} is not a number")
+    return np.asarray(value, dtype=np.float64).ravel()
+
+
+def _labels(params, n_points: int, where: str) -> tuple[list[str], int]:
     """POINT:LABELS, LABELS2, ... cut to the number of points; blanks and duplicates made unique."""
-    raw = list(_param(params, "POINT", "LABELS", []) or [])
+    raw = list(_text(params, "POINT", "LABELS", where) or [])
     i = 2
     while _param(params, "POINT", f"LABELS{i}") is not None:
-        raw.extend(_param(params, "POINT", f"LABELS{i}"))
+        raw.extend(_text(params, "POINT", f"LABELS{i}", where) or [])
         i += 1
-    names = [str(s).strip() for s in raw[:n_points]]
+    names = [s.strip() for s in raw[:n_points]]
     names += [""] * (n_points - len(names))
     renamed = 0
     seen: set[str] = set()
@@ -187,13 +209,13 @@ def _labels(params, n_points: int) -> tuple[list[str], int]:
     return names, renamed
 
 
-def _up_axis(params) -> tuple[str, str]:
-    y_screen = _param(params, "POINT", "Y_SCREEN")
+def _up_axis(params, where: str) -> tuple[str, str]:
+    y_screen = _text(params, "POINT", "Y_SCREEN", where)
     if y_screen:
-        axis = str(y_screen[0]).strip().lower().lstrip("+-")
+        axis = y_screen[0].strip().lower().lstrip("+-")
         if axis in ("x", "y", "z"):
             return axis, "POINT:Y_SCREEN"
-    company = str((_param(params, "MANUFACTURER", "COMPANY") or [""])[0]).strip().lower()
+    company = ((_text(params, "MANUFACTURER", "COMPANY", where) or [""]) + [""])[0].strip().lower()
     if company.startswith(("vicon", "qualisys")):
         return "z", f"MANUFACTURER:COMPANY ({company})"
     return "z", "default"
@@ -235,25 +257,28 @@ def read_c3d(path: str | Path, *, units: str | None = None) -> Recording:
         points, n_frames = points[:, :, :promised], promised
         if residuals is not None and np.size(residuals):
             residuals = np.asarray(residuals)[:, :, :promised]
-    names, renamed = _labels(params, n_points)
+    where = repr(str(path))
+    names, renamed = _labels(params, n_points, where)
 
-    file_units = str((_param(params, "POINT", "UNITS") or ["mm"])[0]).strip()
+    file_units = ((_text(params, "POINT", "UNITS", where) or ["mm"]) + ["mm"])[0].strip()
     unit = units if units is not None else file_units
     if unit.lower() not in LENGTH_UNITS_M:
         raise FormatError(f"{str(path)!r}: unknown POINT:UNITS {unit!r}; pass units= (mm, cm, m, in)")
     scale = LENGTH_UNITS_M[unit.lower()]
 
-    rate = _param(params, "POINT", "RATE")
-    rate_hz = float(rate[0]) if rate is not None and len(rate) and float(rate[0]) > 0 else 0.0
+    rate = _numbers(params, "POINT", "RATE", where)
+    rate_hz = float(rate[0]) if rate is not None and len(rate) and np.isfinite(rate[0]) and rate[0] > 0 else 0.0
     if not rate_hz > 0:
         rate_hz = float(c3d["header"]["points"]["frame_rate"])
-    if not rate_hz > 0:
+    if not (np.isfinite(rate_hz) and rate_hz > 0):
         raise FormatError(f"{str(path)!r}: the C3D file states no point rate (POINT:RATE and header are 0)")
 
     first_frame = int(c3d["header"]["points"]["first_frame"]) + 1  # ezc3d counts from 0, the file from 1
-    actual = _param(params, "TRIAL", "ACTUAL_START_FIELD")
+    actual = _numbers(params, "TRIAL", "ACTUAL_START_FIELD", where)
     if actual is not None and len(actual) >= 1:
-        words = [int(v) & 0xFFFF for v in np.asarray(actual).ravel()[:2]]
+        if not np.isfinite(actual[:2]).all():
+            raise FormatError(f"{where}: C3D parameter TRIAL:ACTUAL_START_FIELD is not a finite number")
+        words = [int(v) & 0xFFFF for v in actual[:2]]
         first_frame = words[0] + (words[1] << 16 if len(words) > 1 else 0)
 
     xyz = np.transpose(points[:3], (2, 1, 0)).astype(np.float64)  # [n_frames, n_points, 3]
@@ -265,9 +290,9 @@ def read_c3d(path: str | Path, *, units: str | None = None) -> Recording:
     xyz[invalid | zeros] = np.nan
     positions = (xyz * scale).astype(np.float32)
 
-    up_axis, up_from = _up_axis(params)
-    subjects = _param(params, "SUBJECTS", "NAMES")
-    company = _param(params, "MANUFACTURER", "COMPANY")
+    up_axis, up_from = _up_axis(params, where)
+    subjects = _text(params, "SUBJECTS", "NAMES", where)
+    company = _text(params, "MANUFACTURER", "COMPANY", where)
     meta = {
         "format": "c3d",
         "units": file_units,
@@ -281,11 +306,11 @@ def read_c3d(path: str | Path, *, units: str | None = None) -> Recording:
         "n_missing_nan": int(nan_in_file.sum()),
         "up_axis_from": up_from,
         "labels_renamed": renamed,
-        "manufacturer": str(company[0]).strip() if company else "",
-        "subjects": [str(s).strip() for s in subjects] if subjects else [],
+        "manufacturer": company[0].strip() if company else "",
+        "subjects": [s.strip() for s in subjects] if subjects else [],
         "discrepancies": discrepancies,
     }
-    report(repr(str(path)), discrepancies)
+    report(where, discrepancies)
     return Recording(names, positions, rate_hz, first_frame, up_axis, str(path), None, meta)
 
 

@@ -37,7 +37,13 @@ from pathlib import Path
 
 import numpy as np
 from livelaban.drivers.formats import unit_scale_m
-from livelaban.drivers.formats._text import number, read_text, report, split_lines, whole_number
+from livelaban.drivers.formats._text import (
+    number,
+    read_text,
+    report,
+    split_lines,
+    whole_number,
+)
 
 from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
