@@ -295,3 +295,14 @@ def test_infinite_coordinates_refused_with_their_line(tmp_path, cell):
     text = _tsv().replace("\t400\t", f"\t{cell}\t")
     with pytest.raises(FormatError, match=r"a.tsv' line 13: a coordinate is not finite"):
         read_tsv(_write(tmp_path, "a.tsv", text))
+
+
+def test_trc_marker_names_sit_above_their_x_columns(tmp_path):
+    """A name out of its column would hand its neighbours' columns to the wrong markers: refused, with its column."""
+    text = _trc().replace("R ASIS\t\t\tL.ASIS\t\t", "R ASIS\t\tL.ASIS\t\t\t")
+    with pytest.raises(FormatError, match=r"line 4: marker name 'L.ASIS' in column 5 is not above an X column"):
+        read_trc(_write(tmp_path, "a.trc", text))
+    packed = _trc().replace("R ASIS\t\t\tL.ASIS\t\t", "R ASIS\tL.ASIS")  # names only, one cell each
+    rec = read_trc(_write(tmp_path, "b.trc", packed))
+    _assert_values(rec)
+    assert rec.meta["names_packed"]

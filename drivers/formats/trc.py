@@ -81,10 +81,8 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
     name_cells = _cells(lines[3], delimiter)
     if len(name_cells) < 2 or name_cells[0].lower() not in ("frame#", "frame"):
         raise FormatError(f"{where}: TRC line 4 must begin with Frame#, got {lines[3][:40]!r}")
-    names = [c for c in name_cells[2:] if c]
+    names, packed = _names(name_cells, where)
     n_markers = len(names)
-    if n_markers == 0:
-        raise FormatError(f"{where}: TRC line 4 names no markers")
     if len(set(names)) != n_markers:
         dup = sorted({n for n in names if names.count(n) > 1})
         raise FormatError(f"{where}: duplicate marker names {dup}")
@@ -139,7 +137,8 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
         )
     positions = np.full((n_frames, n_markers, 3), np.nan)
     positions[offsets] = data * scale
-    positions = positions.astype(np.float32)
+    with np.errstate(over="ignore"):  # too large for float32 metres: inf, refused below
+        positions = positions.astype(np.float32)
     if np.isinf(positions).any():
         row = int(np.flatnonzero(np.isinf(positions[offsets]).any(axis=(1, 2)))[0])
         raise FormatError(f"{where} line {row_lines[row]}: a coordinate is not finite (or too large for metres)")
@@ -165,6 +164,7 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
         "scale_to_m": scale,
         "delimiter": delimiter,
         "decimal_comma": decimal_comma,
+        "names_packed": packed,
         "header": header,
         "header_num_frames": int(header_frames) if header_frames.isdigit() else header_frames,
         "n_rows": len(rows),
@@ -174,6 +174,20 @@ def read_trc(path: str | Path, *, units: str | None = None) -> Recording:
     }
     report(where, discrepancies)
     return Recording(names, positions, rate_hz, first_frame, "z", str(path), times_s, meta)
+
+
+def _names(cells: list[str], where: str) -> tuple[list[str], bool]:
+    """Line 4's marker names, each above its X column (cells 2, 5, 8, ...), or packed one a cell with no blank
+    between (as some hand-made files have them); whether they were packed."""
+    given = [(k, c) for k, c in enumerate(cells[2:], 2) if c]
+    if not given:
+        raise FormatError(f"{where}: TRC line 4 names no markers")
+    if all((k - 2) % 3 == 0 for k, _ in given):
+        return [c for _, c in given], False
+    if [k for k, _ in given] == list(range(2, 2 + len(given))):
+        return [c for _, c in given], True
+    k, name = next((k, c) for k, c in given if (k - 2) % 3)
+    raise FormatError(f"{where} line 4: marker name {name!r} in column {k + 1} is not above an X column")
 
 
 def _is_float(text: str) -> bool:

@@ -180,7 +180,8 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
         "up_axis_from": "QTM default (Z up)",
     }
     report(where, discrepancies)
-    positions = (data * scale).astype(np.float32)
+    with np.errstate(over="ignore"):  # too large for float32 metres: inf, refused below
+        positions = (data * scale).astype(np.float32)
     if np.isinf(positions).any():
         row = int(np.flatnonzero(np.isinf(positions).any(axis=(1, 2)))[0])
         raise FormatError(f"{where} line {row_lines[row]}: a coordinate is not finite (or too large for metres)")
