@@ -16,6 +16,7 @@ bytes can make it throw odd errors), so `_check_file` checks the header and walk
 
 from __future__ import annotations
 
+import math
 import struct
 from pathlib import Path
 
@@ -136,7 +137,7 @@ def _walk_parameters(path: Path, section: bytes, order: str, n_blocks: int) -> d
             if ptype == -1 and n_dims == 0:  # ezc3d 1.x crashes (SIGSEGV) or misreads on such a parameter
                 raise FormatError(f"{where}: C3D parameter {name!r} at byte {pos} is text without dimensions")
             dims = tuple(section[body + 2 + i] for i in range(n_dims))
-            data_end = body + 2 + n_dims + int(np.prod(dims, dtype=np.int64)) * abs(ptype)
+            data_end = body + 2 + n_dims + math.prod(dims) * abs(ptype)
             if data_end + 1 > stop or data_end + 1 + section[data_end] > stop:
                 raise FormatError(f"{where}: C3D parameter {name!r} at byte {pos} holds more than its entry")
             first = body + 2 + n_dims
