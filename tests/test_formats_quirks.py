@@ -306,3 +306,12 @@ def test_trc_marker_names_sit_above_their_x_columns(tmp_path):
     rec = read_trc(_write(tmp_path, "b.trc", packed))
     _assert_values(rec)
     assert rec.meta["names_packed"]
+
+
+def test_amc_skipped_frame_numbers_are_gaps_up_to_a_bound(tmp_path):
+    asf = _write(tmp_path, "tiny.asf", _ASF)
+    rec = read_amc(_write(tmp_path, "gap.amc", _AMC.replace("\n2\n", "\n5\n")), skeleton=asf)
+    assert rec.n_frames == 5 and rec.meta["n_missing_frames"] == 3 and np.isnan(rec.positions[1:4]).all()
+    np.testing.assert_allclose(rec.positions[4, 1], np.array([11, 2, 3]) * 0.0254, atol=1e-6)
+    with pytest.raises(FormatError, match=r"frame numbers run from 1 to 100000002 over 2 frames"):
+        read_amc(_write(tmp_path, "far.amc", _AMC.replace("\n2\n", "\n100000002\n")), skeleton=asf)

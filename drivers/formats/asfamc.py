@@ -30,6 +30,7 @@ from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
 
 AMC_RATE_HZ = 120.0  # the CMU database's capture rate; AMC files do not store one
+MAX_SKIPPED = 100_000  # frame numbers an AMC may skip in all before it is refused (a stray digit, not a gap)
 DEFAULT_LENGTH_UNIT = "in"  # the Acclaim/CMU unit of 1 / `:units length` file units
 
 _DOFS = ("tx", "ty", "tz", "rx", "ry", "rz", "l")
@@ -132,6 +133,11 @@ def read_amc(
     if not np.isfinite(positions).all():
         raise FormatError(f"{path}: forward kinematics overflows (values too large)")
     first = numbers[0]
+    if numbers[-1] - first + 1 - len(numbers) > MAX_SKIPPED:
+        raise FormatError(
+            f"{path}: frame numbers run from {first} to {numbers[-1]} over {len(numbers)} frames, skipping more "
+            f"than {MAX_SKIPPED}"
+        )
     if numbers[-1] - first + 1 != len(numbers):  # gaps in the numbering stay as NaN frames
         full = np.full((numbers[-1] - first + 1, len(names), 3), np.nan, dtype=np.float32)
         full[np.asarray(numbers) - first] = positions
