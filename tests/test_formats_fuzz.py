@@ -8,8 +8,8 @@ Anything else (another exception, a hang past `HANG_S`, a short or shifted read)
 ``/dev/shm`` where it exists (a page-cache write costs 0.2 ms there, several ms on this machine's disk).
 
 ``LIVELABAN_FUZZ_CASES`` sets the cases per reader (10 000 by default). Hypothesis draws one number per example
-and `random.Random` makes `PER_EXAMPLE` cases from it: a hypothesis example costs about as much as a case, so
-this keeps the whole fuzz within its time. A failing case is reported with its seed file, mutation and number.
+and `random.Random` makes `PER_EXAMPLE` cases from it, spreading hypothesis's own cost over ten reads. A failing
+case is reported with its seed file, mutation and number.
 """
 
 from __future__ import annotations
