@@ -30,6 +30,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from livelaban.drivers.formats import read_recording
+from livelaban.drivers.formats._text import decode_text
 from livelaban.drivers.formats.asfamc import read_amc, read_asf
 from livelaban.drivers.formats.bvh import read_bvh
 from livelaban.drivers.formats.c3d import read_c3d, write_c3d
@@ -341,15 +342,7 @@ def _fuzz(scratch: Path, seeds: list[Seed], read, holds) -> None:
 
 
 def _text(data: bytes) -> str:
-    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
-        return data.decode("utf-16")
-    data = data.removeprefix(b"\xef\xbb\xbf")
-    for encoding in ("utf-8", "cp1252"):
-        try:
-            return data.decode(encoding)
-        except UnicodeDecodeError:
-            pass
-    return data.decode("latin-1")
+    return decode_text(data, "", "")  # the readers' decoding (tested in test_formats_quirks.py)
 
 
 def _lines(data: bytes) -> list[str]:
