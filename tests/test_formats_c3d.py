@@ -312,3 +312,16 @@ def test_numeric_parameter_stored_as_text_is_refused(tmp_path):
     path.write_bytes(bytes(raw))
     with pytest.raises(FormatError, match=r"TRIAL:ACTUAL_START_FIELD is not a number"):
         read_c3d(path)
+
+
+@pytest.mark.parametrize("param", [b"\x05\x02SCALE", b"\x06\x02OFFSET"])
+def test_analog_channels_without_scale_or_offset_are_refused_not_a_crash(tmp_path, param):
+    """Found by the fuzz: ezc3d dies of a segmentation fault reading analog channels whose ANALOG:SCALE or
+    ANALOG:OFFSET is missing (a byte of the name hit); the parameter walk refuses the file first."""
+    path, _ = _cut_with_header_frames(tmp_path, 1, 3)
+    raw = bytearray(path.read_bytes())
+    raw[raw.index(param, 512) + 2] = ord("5")  # "SCALE" -> "5CALE": the parameter is gone
+    path.write_bytes(bytes(raw))
+    name = param[2:].decode()
+    with pytest.raises(FormatError, match=rf"64 analog samples a frame but no ANALOG:{name}"):
+        read_c3d(path)

@@ -78,6 +78,9 @@ def _check_file(path: Path) -> dict:
         n_used = struct.unpack(order + "H", used[2])[0]
         if n_used != words[1]:
             raise FormatError(f"{str(path)!r}: POINT:USED says {n_used} points, the header says {words[1]}")
+    for name in ("SCALE", "OFFSET"):  # ezc3d dies of a segmentation fault reading analogs without them
+        if n_analog > 0 and "ANALOG" in {g for g, _ in found} and ("ANALOG", name) not in found:
+            raise FormatError(f"{str(path)!r}: C3D file has {n_analog} analog samples a frame but no ANALOG:{name}")
     info = {"n_points": n_points, "n_analog": n_analog, "first": first, "last": last, "processor": proc}
     if last < first:
         raise FormatError(f"{str(path)!r}: the C3D header's frames run from {first} to {last}: no frame")
