@@ -325,3 +325,19 @@ def test_analog_channels_without_scale_or_offset_are_refused_not_a_crash(tmp_pat
     name = param[2:].decode()
     with pytest.raises(FormatError, match=rf"64 analog samples a frame but no ANALOG:{name}"):
         read_c3d(path)
+
+
+def test_parameter_running_past_the_section_is_refused(tmp_path):
+    """Found by the fuzz: an entry whose offset and size both reach past the parameter section gave IndexError."""
+    import struct
+
+    path = tmp_path / "small.c3d"
+    rec = read_c3d(_need(TENNIS))
+    write_c3d(path, Recording(rec.marker_names[:3], rec.positions[:4, :3], rec.rate_hz))
+    raw = bytearray(path.read_bytes())
+    k = raw.index(b"\x04\x05RATE", 512)  # ROTATION:RATE, a float scalar near the section's end
+    raw[k + 6 : k + 8] = struct.pack("<h", 0x7FFF)  # its offset: far past the section
+    raw[k + 8 : k + 11] = b"\x04\x01\xff"  # float, one dimension of 255: 1020 bytes
+    path.write_bytes(bytes(raw))
+    with pytest.raises(FormatError, match=r"C3D parameter 'RATE' at byte \d+ holds more than its entry|parameter chain"):
+        read_c3d(path)

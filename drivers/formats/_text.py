@@ -1,5 +1,5 @@
-"""What the text formats (TRC, TSV, BVH, ASF/AMC) share: reading a file's text, numbers that name their cell,
-and saying once what a file's header got wrong."""
+"""What the readers share: a file's text and lines (TRC, TSV, BVH, ASF/AMC), numbers that name their cell, and
+saying once what a file's header got wrong (all of them, C3D too)."""
 
 from __future__ import annotations
 

@@ -125,7 +125,7 @@ def _walk_parameters(path: Path, section: bytes, order: str, n_blocks: int) -> d
         name = section[pos + 2 : name_end].decode("latin-1").strip().upper()
         offset = struct.unpack(order + "h", section[name_end : name_end + 2])[0]
         body = name_end + 2
-        stop = name_end + offset if offset > 0 else end
+        stop = min(name_end + offset if offset > 0 else end, end)  # an entry never reaches past the section
         if ident < 0:  # a group: description
             if -ident in groups or body + 1 > stop or body + 1 + section[body] > stop:
                 raise FormatError(f"{where}: malformed or repeated C3D group {name!r} at byte {pos}")
@@ -147,7 +147,7 @@ def _walk_parameters(path: Path, section: bytes, order: str, n_blocks: int) -> d
             entries.append((ident, name, ptype, dims, section[first : first + 2] if data_end >= first + 2 else None))
         if offset == 0:
             break
-        if offset < 0 or stop <= pos or stop > end:
+        if offset < 0 or stop <= pos or name_end + offset > end:
             raise FormatError(f"{where}: broken C3D parameter chain at byte {pos} (offset {offset})")
         pos = stop
     else:
