@@ -341,3 +341,19 @@ def test_parameter_running_past_the_section_is_refused(tmp_path):
     path.write_bytes(bytes(raw))
     with pytest.raises(FormatError, match=r"C3D parameter 'RATE' at byte \d+ holds more than its entry|parameter chain"):
         read_c3d(path)
+
+
+@pytest.mark.parametrize("as_group", [False, True])
+def test_description_length_byte_of_255_is_refused_not_a_crash(tmp_path, as_group):
+    """Found by the fuzz: ezc3d reads a description's length as a signed byte and dies of a segmentation fault on
+    255 (-1), whether the entry is a parameter or (its id byte hit) a group; lengths from 128 are refused."""
+    path, _ = _cut_with_header_frames(tmp_path, 1, 3)
+    raw = bytearray(path.read_bytes())
+    k = raw.index(b"\x0c\x02DESCRIPTIONS", 1024)  # ANALOG:DESCRIPTIONS, 32 x 32 characters
+    if as_group:
+        raw[k + 1] = 222  # its id: 2 -> -34, a group whose description length is then the type byte, 0xff
+    else:
+        raw[k + 2 + 12 + 2 + 4 + 32 * 32] = 255  # its description's length
+    path.write_bytes(bytes(raw))
+    with pytest.raises(FormatError, match=r"C3D (group|parameter) 'DESCRIPTIONS' at byte \d+: description length 255"):
+        read_c3d(path)

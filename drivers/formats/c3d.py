@@ -127,6 +127,8 @@ def _walk_parameters(path: Path, section: bytes, order: str, n_blocks: int) -> d
         body = name_end + 2
         stop = min(name_end + offset if offset > 0 else end, end)  # an entry never reaches past the section
         if ident < 0:  # a group: description
+            if body + 1 <= stop:
+                _description(section[body], "group", name, pos, where)
             if -ident in groups or body + 1 > stop or body + 1 + section[body] > stop:
                 raise FormatError(f"{where}: malformed or repeated C3D group {name!r} at byte {pos}")
             groups[-ident] = name
@@ -141,6 +143,8 @@ def _walk_parameters(path: Path, section: bytes, order: str, n_blocks: int) -> d
                 raise FormatError(f"{where}: C3D parameter {name!r} at byte {pos} is text without dimensions")
             dims = tuple(section[body + 2 + i] for i in range(n_dims))
             data_end = body + 2 + n_dims + math.prod(dims) * abs(ptype)
+            if data_end + 1 <= stop:
+                _description(section[data_end], "parameter", name, pos, where)
             if data_end + 1 > stop or data_end + 1 + section[data_end] > stop:
                 raise FormatError(f"{where}: C3D parameter {name!r} at byte {pos} holds more than its entry")
             first = body + 2 + n_dims
@@ -160,6 +164,13 @@ def _walk_parameters(path: Path, section: bytes, order: str, n_blocks: int) -> d
     if "POINT" not in groups.values():
         raise FormatError(f"{where}: C3D file has no POINT group")
     return found
+
+
+def _description(length: int, kind: str, name: str, pos: int, where: str) -> None:
+    """ezc3d reads a description's length as a signed byte: from 128 it refuses the file, 255 (-1) kills the process
+    with a segmentation fault; so every length from 128 is refused here."""
+    if length >= 128:
+        raise FormatError(f"{where}: C3D {kind} {name!r} at byte {pos}: description length {length} (over 127)")
 
 
 def _param(params, group: str, name: str, default=None):
