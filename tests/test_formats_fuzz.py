@@ -9,7 +9,8 @@ Anything else (another exception, a hang past `HANG_S`, a short or shifted read)
 
 ``LIVELABAN_FUZZ_CASES`` sets the cases per reader (10 000 by default). Hypothesis draws one number per example
 and `random.Random` makes `PER_EXAMPLE` cases from it, spreading hypothesis's own cost over ten reads. A failing
-case is reported with its seed file, mutation and number.
+case is reported with its seed file, mutation and number. The cases are the same on every run (CI must not fail
+on some runs only); ``LIVELABAN_FUZZ_RANDOM=1`` draws new ones, which is how the ezc3d crashes were found.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ FUZZ = settings(
     max_examples=-(-CASES // PER_EXAMPLE),
     deadline=None,
     database=None,
+    derandomize=os.environ.get("LIVELABAN_FUZZ_RANDOM", "") != "1",  # CI: the same cases on every run
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much],
 )
 TOKENS = [
