@@ -235,3 +235,125 @@ def test_wrong_extension_and_missing_file(tmp_path):
         read_recording(tmp_path / "absent.c3d")
     with pytest.raises(FormatError, match="skeleton= applies to .amc files only"):
         read_recording(_need(TENNIS), skeleton="86.asf")
+
+
+def _cut_with_header_frames(tmp_path, first: int, last: int, n_frames: int = 3) -> tuple[Path, Recording]:
+    """The c3d.org INT sample cut to its first `n_frames` frames, the header's first and last frame words set."""
+    import struct
+
+    raw = _need(C3D / "c3dorg_Sample01_Eb015pi.c3d").read_bytes()
+    out = bytearray(raw[: 10 * 512 + n_frames * (4 * 26 + 64) * 2])  # data from block 11, 26 points, 64 analog
+    out[6:10] = struct.pack("<2H", first, last)
+    path = tmp_path / f"cut_{first}_{last}.c3d"
+    path.write_bytes(bytes(out))
+    return path, read_c3d(C3D / "c3dorg_Sample01_Eb015pi.c3d")
+
+
+def test_header_frames_are_read_even_when_the_data_holds_more(tmp_path, caplog):
+    """ezc3d reads every frame the file's size allows (found by the fuzz): the header's frames are what is read."""
+    path, full = _cut_with_header_frames(tmp_path, 2, 3)
+    rec = read_c3d(path)
+    assert rec.n_frames == 2 and rec.first_frame == 2
+    np.testing.assert_array_equal(rec.positions, full.positions[:2])
+    said = "the header holds frames 2..3 (2 frames), the data section 3 frames"
+    assert rec.meta["discrepancies"] == [said] and said in caplog.text
+    path, _ = _cut_with_header_frames(tmp_path, 1, 3)
+    assert read_c3d(path).meta["discrepancies"] == []
+
+
+def test_header_whose_last_frame_precedes_its_first_is_refused(tmp_path):
+    path, _ = _cut_with_header_frames(tmp_path, 5, 3)
+    with pytest.raises(FormatError, match=r"header's frames run from 5 to 3: no frame"):
+        read_c3d(path)
+
+
+@pytest.mark.parametrize("group_param", [b"\x06\x05LABELS", b"\x06\x02FORMAT", b"\x05\x02UNITS"])
+def test_char_parameter_without_dimensions_is_refused_not_a_crash(tmp_path, group_param):
+    """Found by the fuzz: ezc3d 1.x dies of a segmentation fault on a char parameter with 0 dimensions (a
+    ROTATION:LABELS whose dimension count byte was hit); the parameter walk refuses it first."""
+    path = tmp_path / "small.c3d"
+    rec = read_c3d(_need(TENNIS))
+    write_c3d(path, Recording(rec.marker_names[:3], rec.positions[:4, :3], rec.rate_hz))
+    raw = bytearray(path.read_bytes())
+    k = raw.index(group_param + b"\x07\x00\xff\x02") + len(group_param) + 3  # its dimension count: 2 -> 0
+    raw[k] = 0
+    path.write_bytes(bytes(raw))
+    with pytest.raises(FormatError, match=r"C3D parameter '\w+' at byte \d+ is text without dimensions"):
+        read_c3d(path)
+
+
+@pytest.mark.parametrize("param", [b"\x06\x01LABELS", b"\x05\x01UNITS", b"\x08\x01Y_SCREEN", b"\x0c\x01DESCRIPTIONS"])
+def test_text_parameter_stored_as_numbers_is_refused(tmp_path, param):
+    """Found by the fuzz: POINT:LABELS stored as bytes (its type byte hit) gave a numpy ValueError."""
+    path = tmp_path / "small.c3d"
+    rec = read_c3d(_need(TENNIS))
+    write_c3d(path, Recording(rec.marker_names[:3], rec.positions[:4, :3], rec.rate_hz))
+    raw = bytearray(path.read_bytes())
+    k = raw.index(param) + len(param) + 2  # its type: -1 (char) -> 1 (byte), the same size
+    assert raw[k] == 0xFF
+    raw[k] = 1
+    path.write_bytes(bytes(raw))
+    name = param[2:].decode()
+    if name == "DESCRIPTIONS":  # not read: the file reads, with its labels
+        assert read_c3d(path).marker_names == rec.marker_names[:3]
+        return
+    with pytest.raises(FormatError, match=rf"POINT:{name} is not text"):
+        read_c3d(path)
+
+
+def test_numeric_parameter_stored_as_text_is_refused(tmp_path):
+    path = tmp_path / "small.c3d"
+    rec = read_c3d(_need(TENNIS))
+    write_c3d(path, Recording(rec.marker_names[:3], rec.positions[:4, :3], rec.rate_hz, first_frame=7))
+    raw = bytearray(path.read_bytes())
+    k = raw.index(b"\x12\x04ACTUAL_START_FIELD") + 22  # its type: 2 (int16) -> -1 (char), dims (4,)
+    assert raw[k : k + 3] == b"\x02\x01\x02"
+    raw[k : k + 3] = b"\xff\x01\x04"
+    path.write_bytes(bytes(raw))
+    with pytest.raises(FormatError, match=r"TRIAL:ACTUAL_START_FIELD is not a number"):
+        read_c3d(path)
+
+
+@pytest.mark.parametrize("param", [b"\x05\x02SCALE", b"\x06\x02OFFSET"])
+def test_analog_channels_without_scale_or_offset_are_refused_not_a_crash(tmp_path, param):
+    """Found by the fuzz: ezc3d dies of a segmentation fault reading analog channels whose ANALOG:SCALE or
+    ANALOG:OFFSET is missing (a byte of the name hit); the parameter walk refuses the file first."""
+    path, _ = _cut_with_header_frames(tmp_path, 1, 3)
+    raw = bytearray(path.read_bytes())
+    raw[raw.index(param, 512) + 2] = ord("5")  # "SCALE" -> "5CALE": the parameter is gone
+    path.write_bytes(bytes(raw))
+    name = param[2:].decode()
+    with pytest.raises(FormatError, match=rf"64 analog samples a frame but no ANALOG:{name}"):
+        read_c3d(path)
+
+
+def test_parameter_running_past_the_section_is_refused(tmp_path):
+    """Found by the fuzz: an entry whose offset and size both reach past the parameter section gave IndexError."""
+    import struct
+
+    path = tmp_path / "small.c3d"
+    rec = read_c3d(_need(TENNIS))
+    write_c3d(path, Recording(rec.marker_names[:3], rec.positions[:4, :3], rec.rate_hz))
+    raw = bytearray(path.read_bytes())
+    k = raw.index(b"\x04\x05RATE", 512)  # ROTATION:RATE, a float scalar near the section's end
+    raw[k + 6 : k + 8] = struct.pack("<h", 0x7FFF)  # its offset: far past the section
+    raw[k + 8 : k + 11] = b"\x04\x01\xff"  # float, one dimension of 255: 1020 bytes
+    path.write_bytes(bytes(raw))
+    with pytest.raises(FormatError, match=r"C3D parameter 'RATE' at byte \d+ holds more than its entry|parameter chain"):
+        read_c3d(path)
+
+
+@pytest.mark.parametrize("as_group", [False, True])
+def test_description_length_byte_of_255_is_refused_not_a_crash(tmp_path, as_group):
+    """Found by the fuzz: ezc3d reads a description's length as a signed byte and dies of a segmentation fault on
+    255 (-1), whether the entry is a parameter or (its id byte hit) a group; lengths from 128 are refused."""
+    path, _ = _cut_with_header_frames(tmp_path, 1, 3)
+    raw = bytearray(path.read_bytes())
+    k = raw.index(b"\x0c\x02DESCRIPTIONS", 1024)  # ANALOG:DESCRIPTIONS, 32 x 32 characters
+    if as_group:
+        raw[k + 1] = 222  # its id: 2 -> -34, a group whose description length is then the type byte, 0xff
+    else:
+        raw[k + 2 + 12 + 2 + 4 + 32 * 32] = 255  # its description's length
+    path.write_bytes(bytes(raw))
+    with pytest.raises(FormatError, match=r"C3D (group|parameter) 'DESCRIPTIONS' at byte \d+: description length 255"):
+        read_c3d(path)

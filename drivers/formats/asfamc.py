@@ -23,13 +23,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from livelaban.drivers.formats._text import read_text
+from livelaban.drivers.formats._text import read_text, split_lines
 from livelaban.drivers.formats.bvh import LENGTH_UNITS_M, length_unit, rotation_matrices
 
 from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
 
 AMC_RATE_HZ = 120.0  # the CMU database's capture rate; AMC files do not store one
+MAX_SKIPPED = 100_000  # frame numbers an AMC may skip in all before it is refused (a stray digit, not a gap)
 DEFAULT_LENGTH_UNIT = "in"  # the Acclaim/CMU unit of 1 / `:units length` file units
 
 _DOFS = ("tx", "ty", "tz", "rx", "ry", "rz", "l")
@@ -132,6 +133,11 @@ def read_amc(
     if not np.isfinite(positions).all():
         raise FormatError(f"{path}: forward kinematics overflows (values too large)")
     first = numbers[0]
+    if numbers[-1] - first + 1 - len(numbers) > MAX_SKIPPED:
+        raise FormatError(
+            f"{path}: frame numbers run from {first} to {numbers[-1]} over {len(numbers)} frames, skipping more "
+            f"than {MAX_SKIPPED}"
+        )
     if numbers[-1] - first + 1 != len(numbers):  # gaps in the numbering stay as NaN frames
         full = np.full((numbers[-1] - first + 1, len(names), 3), np.nan, dtype=np.float32)
         full[np.asarray(numbers) - first] = positions
@@ -239,7 +245,7 @@ def _dof_matrices(axes: str, angles_rad: np.ndarray) -> np.ndarray:
 def _parse_asf(text: str, path: Path) -> Skeleton:
     sections: dict[str, list[tuple[int, list[str]]]] = {}
     current = None
-    for number, raw in enumerate(text.splitlines(), 1):
+    for number, raw in enumerate(split_lines(text), 1):
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
@@ -417,7 +423,7 @@ def _parse_amc(text: str, path: Path, skeleton: Skeleton) -> tuple[list[int], di
     rows: list[list[str]] = []
     seen: set[str] = set()
     row: list[str] = []
-    for line_no, raw in enumerate(text.splitlines(), 1):
+    for line_no, raw in enumerate(split_lines(text), 1):
         line = raw.strip()
         if not line or line[0] == "#":
             continue

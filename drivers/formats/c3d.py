@@ -16,11 +16,13 @@ bytes can make it throw odd errors), so `_check_file` checks the header and walk
 
 from __future__ import annotations
 
+import math
 import struct
 from pathlib import Path
 
 import numpy as np
 from livelaban.drivers.formats import LENGTH_UNITS_M
+from livelaban.drivers.formats._text import report
 
 from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
@@ -76,8 +78,13 @@ def _check_file(path: Path) -> dict:
         n_used = struct.unpack(order + "H", used[2])[0]
         if n_used != words[1]:
             raise FormatError(f"{str(path)!r}: POINT:USED says {n_used} points, the header says {words[1]}")
+    for name in ("SCALE", "OFFSET"):  # ezc3d dies of a segmentation fault reading analogs without them
+        if n_analog > 0 and "ANALOG" in {g for g, _ in found} and ("ANALOG", name) not in found:
+            raise FormatError(f"{str(path)!r}: C3D file has {n_analog} analog samples a frame but no ANALOG:{name}")
     info = {"n_points": n_points, "n_analog": n_analog, "first": first, "last": last, "processor": proc}
-    n_frames = last - first + 1 if last >= first else 0
+    if last < first:
+        raise FormatError(f"{str(path)!r}: the C3D header's frames run from {first} to {last}: no frame")
+    n_frames = last - first + 1
     if n_points + n_analog > 0 and n_frames > 0 and last < 0xFFFF:
         if data_block < 2:
             raise FormatError(f"{str(path)!r}: bad C3D data block pointer {data_block}")
@@ -118,8 +125,10 @@ def _walk_parameters(path: Path, section: bytes, order: str, n_blocks: int) -> d
         name = section[pos + 2 : name_end].decode("latin-1").strip().upper()
         offset = struct.unpack(order + "h", section[name_end : name_end + 2])[0]
         body = name_end + 2
-        stop = name_end + offset if offset > 0 else end
+        stop = min(name_end + offset if offset > 0 else end, end)  # an entry never reaches past the section
         if ident < 0:  # a group: description
+            if body + 1 <= stop:
+                _description(section[body], "group", name, pos, where)
             if -ident in groups or body + 1 > stop or body + 1 + section[body] > stop:
                 raise FormatError(f"{where}: malformed or repeated C3D group {name!r} at byte {pos}")
             groups[-ident] = name
@@ -130,15 +139,19 @@ def _walk_parameters(path: Path, section: bytes, order: str, n_blocks: int) -> d
             n_dims = section[body + 1]
             if ptype not in _PARAM_TYPES or n_dims > 7 or body + 2 + n_dims > stop:
                 raise FormatError(f"{where}: malformed C3D parameter {name!r} at byte {pos} (type {ptype})")
+            if ptype == -1 and n_dims == 0:  # ezc3d 1.x crashes (SIGSEGV) or misreads on such a parameter
+                raise FormatError(f"{where}: C3D parameter {name!r} at byte {pos} is text without dimensions")
             dims = tuple(section[body + 2 + i] for i in range(n_dims))
-            data_end = body + 2 + n_dims + int(np.prod(dims, dtype=np.int64)) * abs(ptype)
+            data_end = body + 2 + n_dims + math.prod(dims) * abs(ptype)
+            if data_end + 1 <= stop:
+                _description(section[data_end], "parameter", name, pos, where)
             if data_end + 1 > stop or data_end + 1 + section[data_end] > stop:
                 raise FormatError(f"{where}: C3D parameter {name!r} at byte {pos} holds more than its entry")
             first = body + 2 + n_dims
             entries.append((ident, name, ptype, dims, section[first : first + 2] if data_end >= first + 2 else None))
         if offset == 0:
             break
-        if offset < 0 or stop <= pos or stop > end:
+        if offset < 0 or stop <= pos or name_end + offset > end:
             raise FormatError(f"{where}: broken C3D parameter chain at byte {pos} (offset {offset})")
         pos = stop
     else:
@@ -153,6 +166,13 @@ def _walk_parameters(path: Path, section: bytes, order: str, n_blocks: int) -> d
     return found
 
 
+def _description(length: int, kind: str, name: str, pos: int, where: str) -> None:
+    """ezc3d reads a description's length as a signed byte: from 128 it refuses the file, 255 (-1) kills the process
+    with a segmentation fault; so every length from 128 is refused here."""
+    if length >= 128:
+        raise FormatError(f"{where}: C3D {kind} {name!r} at byte {pos}: description length {length} (over 127)")
+
+
 def _param(params, group: str, name: str, default=None):
     try:
         return params[group][name]["value"]
@@ -160,14 +180,36 @@ def _param(params, group: str, name: str, default=None):
         return default
 
 
-def _labels(params, n_points: int) -> tuple[list[str], int]:
+def _text(params, group: str, name: str, where: str) -> list[str] | None:
+    """A char parameter's strings (None when absent); `FormatError` when the file stores it as numbers."""
+    value = _param(params, group, name)
+    if value is None:
+        return None
+    if isinstance(value, str):
+        return [value]
+    if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
+        return list(value)
+    raise FormatError(f"{where}: C3D parameter {group}:{name} is not text")
+
+
+def _numbers(params, group: str, name: str, where: str) -> np.ndarray | None:
+    """A numeric parameter's values, flat (None when absent); `FormatError` when the file stores it as text."""
+    value = _param(params, group, name)
+    if value is None:
+        return None
+    if isinstance(value, (str, list, tuple)) and any(isinstance(v, str) for v in np.ravel(value)):
+        raise FormatError(f"{where}: C3D parameter {group}:{name} is not a number")
+    return np.asarray(value, dtype=np.float64).ravel()
+
+
+def _labels(params, n_points: int, where: str) -> tuple[list[str], int]:
     """POINT:LABELS, LABELS2, ... cut to the number of points; blanks and duplicates made unique."""
-    raw = list(_param(params, "POINT", "LABELS", []) or [])
+    raw = list(_text(params, "POINT", "LABELS", where) or [])
     i = 2
     while _param(params, "POINT", f"LABELS{i}") is not None:
-        raw.extend(_param(params, "POINT", f"LABELS{i}"))
+        raw.extend(_text(params, "POINT", f"LABELS{i}", where) or [])
         i += 1
-    names = [str(s).strip() for s in raw[:n_points]]
+    names = [s.strip() for s in raw[:n_points]]
     names += [""] * (n_points - len(names))
     renamed = 0
     seen: set[str] = set()
@@ -182,13 +224,13 @@ def _labels(params, n_points: int) -> tuple[list[str], int]:
     return names, renamed
 
 
-def _up_axis(params) -> tuple[str, str]:
-    y_screen = _param(params, "POINT", "Y_SCREEN")
+def _up_axis(params, where: str) -> tuple[str, str]:
+    y_screen = _text(params, "POINT", "Y_SCREEN", where)
     if y_screen:
-        axis = str(y_screen[0]).strip().lower().lstrip("+-")
+        axis = y_screen[0].strip().lower().lstrip("+-")
         if axis in ("x", "y", "z"):
             return axis, "POINT:Y_SCREEN"
-    company = str((_param(params, "MANUFACTURER", "COMPANY") or [""])[0]).strip().lower()
+    company = ((_text(params, "MANUFACTURER", "COMPANY", where) or [""]) + [""])[0].strip().lower()
     if company.startswith(("vicon", "qualisys")):
         return "z", f"MANUFACTURER:COMPANY ({company})"
     return "z", "default"
@@ -216,30 +258,45 @@ def read_c3d(path: str | Path, *, units: str | None = None) -> Recording:
         raise FormatError(f"ezc3d cannot read {str(path)!r}: {type(exc).__name__}: {exc}") from exc
     params = c3d["parameters"]
     points = np.asarray(c3d["data"]["points"])  # [4, n_points, n_frames]
+    residuals = c3d["data"]["meta_points"].get("residuals")
     n_points, n_frames = points.shape[1], points.shape[2]
-    names, renamed = _labels(params, n_points)
+    discrepancies = []
+    promised = header["last"] - header["first"] + 1
+    if header["last"] != 0xFFFF and n_frames != promised:  # 0xFFFF: a long take, counted by POINT:FRAMES
+        if n_frames < promised:
+            raise FormatError(f"{str(path)!r}: ezc3d read {n_frames} frames, the C3D header promises {promised}")
+        discrepancies.append(
+            f"the header holds frames {header['first']}..{header['last']} ({promised} frames), "
+            f"the data section {n_frames} frames"
+        )  # ezc3d reads as many frames as the file's size allows; the header says which are the take's
+        points, n_frames = points[:, :, :promised], promised
+        if residuals is not None and np.size(residuals):
+            residuals = np.asarray(residuals)[:, :, :promised]
+    where = repr(str(path))
+    names, renamed = _labels(params, n_points, where)
 
-    file_units = str((_param(params, "POINT", "UNITS") or ["mm"])[0]).strip()
+    file_units = ((_text(params, "POINT", "UNITS", where) or ["mm"]) + ["mm"])[0].strip()
     unit = units if units is not None else file_units
     if unit.lower() not in LENGTH_UNITS_M:
         raise FormatError(f"{str(path)!r}: unknown POINT:UNITS {unit!r}; pass units= (mm, cm, m, in)")
     scale = LENGTH_UNITS_M[unit.lower()]
 
-    rate = _param(params, "POINT", "RATE")
-    rate_hz = float(rate[0]) if rate is not None and len(rate) and float(rate[0]) > 0 else 0.0
+    rate = _numbers(params, "POINT", "RATE", where)
+    rate_hz = float(rate[0]) if rate is not None and len(rate) and np.isfinite(rate[0]) and rate[0] > 0 else 0.0
     if not rate_hz > 0:
         rate_hz = float(c3d["header"]["points"]["frame_rate"])
-    if not rate_hz > 0:
+    if not (np.isfinite(rate_hz) and rate_hz > 0):
         raise FormatError(f"{str(path)!r}: the C3D file states no point rate (POINT:RATE and header are 0)")
 
     first_frame = int(c3d["header"]["points"]["first_frame"]) + 1  # ezc3d counts from 0, the file from 1
-    actual = _param(params, "TRIAL", "ACTUAL_START_FIELD")
+    actual = _numbers(params, "TRIAL", "ACTUAL_START_FIELD", where)
     if actual is not None and len(actual) >= 1:
-        words = [int(v) & 0xFFFF for v in np.asarray(actual).ravel()[:2]]
+        if not np.isfinite(actual[:2]).all():
+            raise FormatError(f"{where}: C3D parameter TRIAL:ACTUAL_START_FIELD is not a finite number")
+        words = [int(v) & 0xFFFF for v in actual[:2]]
         first_frame = words[0] + (words[1] << 16 if len(words) > 1 else 0)
 
     xyz = np.transpose(points[:3], (2, 1, 0)).astype(np.float64)  # [n_frames, n_points, 3]
-    residuals = c3d["data"]["meta_points"].get("residuals")
     invalid = np.zeros((n_frames, n_points), dtype=bool)
     if residuals is not None and np.size(residuals):
         invalid = np.asarray(residuals)[0].T < 0
@@ -248,9 +305,9 @@ def read_c3d(path: str | Path, *, units: str | None = None) -> Recording:
     xyz[invalid | zeros] = np.nan
     positions = (xyz * scale).astype(np.float32)
 
-    up_axis, up_from = _up_axis(params)
-    subjects = _param(params, "SUBJECTS", "NAMES")
-    company = _param(params, "MANUFACTURER", "COMPANY")
+    up_axis, up_from = _up_axis(params, where)
+    subjects = _text(params, "SUBJECTS", "NAMES", where)
+    company = _text(params, "MANUFACTURER", "COMPANY", where)
     meta = {
         "format": "c3d",
         "units": file_units,
@@ -264,9 +321,11 @@ def read_c3d(path: str | Path, *, units: str | None = None) -> Recording:
         "n_missing_nan": int(nan_in_file.sum()),
         "up_axis_from": up_from,
         "labels_renamed": renamed,
-        "manufacturer": str(company[0]).strip() if company else "",
-        "subjects": [str(s).strip() for s in subjects] if subjects else [],
+        "manufacturer": company[0].strip() if company else "",
+        "subjects": [s.strip() for s in subjects] if subjects else [],
+        "discrepancies": discrepancies,
     }
+    report(where, discrepancies)
     return Recording(names, positions, rate_hz, first_frame, up_axis, str(path), None, meta)
 
 

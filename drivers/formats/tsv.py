@@ -22,7 +22,12 @@ writes it: a header of one ``KEY<TAB>value`` per line, then the data::
 Positions are millimetres (QTM exports 3D data in mm). A marker without data in a frame is written as
 ``0.000 0.000 0.000`` by QTM; the reader turns an all-zero triple, empty cells and ``NULL`` into NaN, and
 `write_tsv` writes gaps as zeros as QTM does. The rows are trusted over NO_OF_FRAMES (the difference goes to
-``meta["discrepancies"]``). QTM's default global frame is Z-up, so `up_axis` is "z".
+``meta["discrepancies"]``, and one warning on the ``livelaban.drivers.formats`` logger). QTM's default global frame
+is Z-up, so `up_axis` is "z".
+
+What real exports hold is taken: CRLF, a UTF-8 BOM (or UTF-16 with its BOM), lines of white space only, marker
+names with spaces, and decimal commas (``1493,211``), which QTM, Vicon and spreadsheets write in a European
+locale (``meta["decimal_comma"]``; a TSV has no other use for a comma in its numbers).
 """
 
 from __future__ import annotations
@@ -32,7 +37,13 @@ from pathlib import Path
 
 import numpy as np
 from livelaban.drivers.formats import unit_scale_m
-from livelaban.drivers.formats._text import number, read_text
+from livelaban.drivers.formats._text import (
+    number,
+    read_text,
+    report,
+    split_lines,
+    whole_number,
+)
 
 from livelaban.capture.frame import Recording
 from livelaban.errors import FormatError
@@ -52,13 +63,14 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
     """
     path = Path(path)
     where = repr(str(path))
-    lines = read_text(path, "QTM TSV").splitlines(keepends=True)
+    text = read_text(path, "QTM TSV")
+    lines, terminated = split_lines(text), text.endswith(("\n", "\r"))
 
     header: dict[str, list[str]] = {}
     events: list[list[str]] = []
     k = 0
     while k < len(lines):
-        cells = lines[k].rstrip("\r\n").split("\t")
+        cells = lines[k].split("\t")
         key = cells[0].strip()
         if not key.isupper() or not key.replace("_", "").isalpha():
             break  # the data (or its "Frame Time ..." row) begins
@@ -81,7 +93,7 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
     if len(set(names)) != len(names):
         raise FormatError(f"{where}: duplicate marker names {sorted({n for n in names if names.count(n) > 1})}")
     n_markers = len(names)
-    freq = (header["FREQUENCY"] or [""])[0].strip()
+    freq = (header["FREQUENCY"] or [""])[0].strip().replace(",", ".")
 
     has_frame_col = k < len(lines) and lines[k].split("\t", 1)[0].strip().lower() == "frame"
     if has_frame_col:
@@ -89,13 +101,17 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
     frame_numbers: list[int] = []
     times: list[float] = []
     rows: list[list[float]] = []
+    row_lines: list[int] = []
     dropped_partial = 0
+    decimal_comma = False
     n_lead = 2 if has_frame_col else None
     for lineno in range(k, len(lines)):
         line = lines[lineno]
         if not line.strip():
             continue
-        cells = [c.strip() for c in line.rstrip("\r\n").split("\t")]
+        if "," in line:
+            line, decimal_comma = line.replace(",", "."), True
+        cells = [c.strip() for c in line.split("\t")]
         while cells and cells[-1] == "" and len(cells) > 3 * n_markers + (n_lead or 0):
             cells.pop()  # QTM ends lines with a tab
         if n_lead is None:  # no header row: 3n cells, or Frame and Time then 3n
@@ -104,14 +120,17 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
                 raise FormatError(f"{where} line {lineno + 1}: {len(cells)} cells do not fit {n_markers} markers")
         n_cols = n_lead + 3 * n_markers
         if len(cells) != n_cols:
-            if lineno == len(lines) - 1 and not line.endswith(("\n", "\r")) and len(cells) < n_cols:
+            if lineno == len(lines) - 1 and not terminated and len(cells) < n_cols:
                 dropped_partial += 1
                 continue
             raise FormatError(f"{where} line {lineno + 1}: {len(cells)} cells, {n_cols} expected")
         ctx = f"{where} line {lineno + 1}"
         if n_lead:
-            frame_numbers.append(int(number(cells[0], "Frame", ctx)))
+            frame_numbers.append(whole_number(cells[0], "Frame", ctx))
             times.append(number(cells[1], "Time", ctx))
+            if not math.isfinite(times[-1]):
+                raise FormatError(f"{ctx}: Time is not a finite number: {cells[1]!r}")
+        row_lines.append(lineno + 1)
         values = []
         for c in cells[n_lead:]:
             values.append(math.nan if c.lower() in _MISSING else number(c, "a coordinate", ctx))
@@ -132,6 +151,8 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
         rate_hz = float(1.0 / np.median(np.diff(times_s)))
     else:
         rate_hz = float(freq)
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise FormatError(f"{where}: FREQUENCY {freq!r} and the time column give no rate (got {rate_hz!r} Hz)")
     first_frame = frame_numbers[0] if frame_numbers else 1
     if frame_numbers and list(np.diff(frame_numbers)) != [1] * (len(frame_numbers) - 1):
         raise FormatError(f"{where}: the Frame column must count up by one, got {frame_numbers[:5]}...")
@@ -148,6 +169,7 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
         "units": file_units,
         "units_used": units if units is not None else file_units,
         "scale_to_m": scale,
+        "decimal_comma": decimal_comma,
         "header": {key: "\t".join(v) for key, v in header.items() if key not in ("MARKER_NAMES",)},
         "file_version": (header.get("FILE_VERSION") or [""])[0].strip(),
         "events": events,
@@ -157,12 +179,18 @@ def read_tsv(path: str | Path, *, units: str | None = None) -> Recording:
         "discrepancies": discrepancies,
         "up_axis_from": "QTM default (Z up)",
     }
-    return Recording(names, (data * scale).astype(np.float32), rate_hz, first_frame, "z", str(path), times_s, meta)
+    report(where, discrepancies)
+    with np.errstate(over="ignore"):  # too large for float32 metres: inf, refused below
+        positions = (data * scale).astype(np.float32)
+    if np.isinf(positions).any():
+        row = int(np.flatnonzero(np.isinf(positions).any(axis=(1, 2)))[0])
+        raise FormatError(f"{where} line {row_lines[row]}: a coordinate is not finite (or too large for metres)")
+    return Recording(names, positions, rate_hz, first_frame, "z", str(path), times_s, meta)
 
 
 def _is_positive(text: str) -> bool:
     try:
-        return float(text) > 0
+        return math.isfinite(float(text)) and float(text) > 0
     except ValueError:
         return False
 
