@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from livelaban.errors import BadFrame, ConfigError
+from livelaban.errors import BadFrame, ConfigError, InvariantError
 from livelaban.segment.histogram import histogram_offline
 from livelaban.segment.peaks import (
     ExtremaPicker,
@@ -23,7 +23,8 @@ MANUAL = [91, 170, 298, 355, 394, 481, 545, 695]  # the paper's Table 5, manual 
 
 
 def _online(picker, hist, first_frame=0):
-    """Feed bins one by one; return [(frame, height, decided_at_bin)], flush ones decided at the end."""
+    """Start over, feed bins one by one; return [(frame, height, decided_at_bin)], flush ones decided at the end."""
+    picker.reset()
     out = []
     for i, v in enumerate(hist):
         out += [(f, h, first_frame + i) for f, h in picker.process(first_frame + i, v)]
@@ -139,7 +140,12 @@ def test_threshold_online_equals_offline(hist, window, min_peak):
     offline = threshold_peaks(hist, window=window, min_peak=min_peak)
     first = _online(picker, hist)
     assert _peaks(first) == offline
-    # flush reset the picker; an explicit reset after a partial stream as well: the replay is identical
+    # flush drained and kept the state: a second flush gives nothing, no bin is taken after it
+    assert picker.flush() == [] and (picker.settled == len(hist) or len(hist) == 0)
+    with pytest.raises(InvariantError, match="flushed"):
+        picker.process(len(hist), 0.0)
+    # reset after a partial stream: the replay is identical
+    picker.reset()
     for i, v in enumerate(hist[: len(hist) // 2]):
         picker.process(i, v)
     picker.reset()
@@ -154,7 +160,9 @@ def test_extrema_online_equals_offline(hist, prune):
     offline = extrema_peaks(hist, prune=prune)
     first = _online(picker, hist)
     assert _peaks(first) == offline
+    assert picker.flush() == [] and (picker.settled == len(hist) or len(hist) == 0)  # flush drained, the state stays
     half = len(hist) // 2
+    picker.reset()
     for i, v in enumerate(hist[:half]):
         picker.process(i, v)
     picker.reset()
@@ -234,7 +242,7 @@ def test_paper_like_histogram(paper_hist, name):
 def test_bad_input_and_parameters():
     picker = ThresholdPicker(window=10)
     picker.process(5, 1.0)
-    with pytest.raises(BadFrame, match=r"bin 7: expected bin 6"):
+    with pytest.raises(InvariantError, match=r"bin 7: expected bin 6"):
         picker.process(7, 1.0)
     with pytest.raises(BadFrame, match=r"bin 6: histogram value must be finite, got nan"):
         picker.process(6, math.nan)
@@ -246,7 +254,7 @@ def test_bad_input_and_parameters():
         ThresholdPicker(min_peak=-1)
     with pytest.raises(ConfigError, match=r"prune must be a finite number > 0.0, got 0"):
         ExtremaPicker(prune=0)
-    with pytest.raises(ConfigError, match=r"peaks.method: expected 'threshold' or 'extrema', got 'x'"):
+    with pytest.raises(ConfigError, match=r"peaks.method must be one of \('threshold', 'extrema'\), got 'x'"):
         make_picker("x")
     assert make_picker("threshold", window=50).lag == 25
     assert make_picker("extrema", prune=3.0).prune == 3.0
@@ -255,9 +263,10 @@ def test_bad_input_and_parameters():
 def test_docstring_examples():
     import doctest
 
-    import livelaban.segment.peaks
+    import livelaban.segment.peaks as peaks
 
-    assert doctest.testmod(livelaban.segment.peaks).failed == 0
+    for module in (peaks, peaks.threshold, peaks.extrema, peaks.spaced):
+        assert doctest.testmod(module).failed == 0, module.__name__
 
 
 @pytest.mark.parametrize("name", ["threshold", "extrema"])

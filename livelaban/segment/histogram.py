@@ -18,13 +18,15 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from livelaban.errors import ConfigError, LivelabanError
+from livelaban.errors import InvariantError
+from livelaban.segment.checks import check_int, require
 
 _SCALE = float(2**24)  # fixed-point ticks per vote unit
 
 
-class VoteError(LivelabanError, ValueError):
-    """A vote or read for a bin the histogram cannot take: already final, dropped, or out of the window."""
+class VoteError(InvariantError, ValueError):
+    """A vote or read for a bin the histogram cannot take (already final, dropped, out of the window), or
+    frames going back: the scorer broke the histogram's contract, never bad input (`InvariantError`)."""
 
 
 def _ticks(weight: float) -> int:
@@ -50,10 +52,9 @@ class BoundaryHistogram:
     """
 
     def __init__(self, *, capacity: int = 512, final_lag: int = 105) -> None:
-        if isinstance(final_lag, bool) or not isinstance(final_lag, int) or final_lag < 0:
-            raise ConfigError(f"final_lag must be an int >= 0 frames, got {final_lag!r}")
-        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity <= final_lag:
-            raise ConfigError(f"capacity must be an int > final_lag ({final_lag}), got {capacity!r}")
+        check_int("final_lag", final_lag, low=0, unit="frames")
+        ok = not isinstance(capacity, bool) and isinstance(capacity, int) and capacity > final_lag
+        require(ok, "capacity", f"an int > final_lag ({final_lag})", capacity)
         self.capacity, self.final_lag = capacity, final_lag
         self.reset()
 

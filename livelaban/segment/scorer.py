@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from livelaban.segment.checks import check_choice, check_int, check_number, require
+
 VOTES = ("hard", "soft")
 
 
@@ -87,14 +89,10 @@ class IncrementalScorer:
         if shifts.ndim != 2 or shifts.shape[1] != 2 or len(shifts) == 0:
             raise ValueError(f"model.shifts must be [N, 2], got shape {shifts.shape}")
         m = int(np.abs(shifts).max())
-        if not 1 <= min_len <= max_len:
-            raise ValueError(f"need 1 <= min_len <= max_len, got {min_len!r}, {max_len!r}")
-        if min_len - 2 * m < 1:
-            raise ValueError(f"min_len {min_len} too short for boundary shifts of ±{m} frames")
-        if vote not in VOTES:
-            raise ValueError(f"vote must be one of {VOTES}, got {vote!r}")
-        if not 0.0 <= confidence <= 1.0:
-            raise ValueError(f"confidence must be in [0, 1], got {confidence!r}")
+        check_int("min_len", min_len, low=max(1, 2 * m + 1), unit=f"frames (too short for boundary shifts of ±{m})")
+        check_int("max_len", max_len, low=min_len, unit="frames (min_len)")
+        check_choice("vote", vote, VOTES)
+        require(0.0 <= check_number("confidence", confidence, low=0.0) <= 1.0, "confidence", "in [0, 1]", confidence)
         self.model, self.shifts, self.max_shift = model, shifts, m
         self.prepares = _prepares(model)
         self.per_variant = self.prepares and bool(getattr(model, "per_variant", False))

@@ -1,0 +1,91 @@
+"""The peak pickers: the paper's two (section 4.2), online and lagged, each with its offline reference.
+
+One module per picker: `threshold` (dual dynamic threshold), `extrema` (pruned extrema), `spaced` (a
+minimum gap around any picker); `_base` holds their shared bookkeeping. Every picker keeps
+`livelaban.stage.Picker`: `process`, `flush` (drains once, never resets), `reset`, `lag`, `settled`.
+
+Both take the histogram one bin at a time, in frame order (`process(frame, value)`), return the boundaries
+that bin decided as ``(frame, height)`` pairs, and `flush()` at the end of the stream returns what the
+offline reference also reports at the end. `lag` is the number of bins after a peak's bin before it can be
+decided at the earliest; the actual delay of each boundary is data-dependent and is carried by the event
+(`Boundary.decided_at`).
+
+Provisional boundaries: a second picker instance fed the partial histogram as it stands when its end votes
+are complete (bin f read with `BoundaryHistogram.value(f)` at model frame f + 5: segments [s, f] are all
+rated, segments [f, e] not yet) decides end-vote peaks about 100 frames before the final picker. Its
+histogram is about half as tall, hence ``peaks.provisional_scale`` (`make_pickers`). For peaks visible
+now without any look-ahead, `peaks_in(values, first_frame)` runs the offline reference on a window of
+bins, treating the window's edges as the stream's ends; calling it each frame on the newest bins gives
+candidates that the final picker later confirms or retracts.
+
+Where a boundary sits (``locate``): "max" is the paper's (the highest bin, the first on ties); "centroid" is
+the centre of mass of the peak's bins above its floor (threshold picker: the bins of the excursion above
+their dynamic threshold; extrema picker: the run of bins around the maximum above ``maximum − prune``), no
+further than `reach` bins from the maximum. A hold between two strokes draws a peak at each stroke edge;
+the centroid puts one boundary between them instead of on the taller edge. `SpacedPicker` merges boundaries
+closer than a minimum gap (the higher one stays).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from livelaban.segment.checks import check_choice, check_int, check_number
+from livelaban.segment.peaks._base import LOCATES, Peak
+from livelaban.segment.peaks.extrema import (
+    ExtremaPicker,
+    extrema_peaks,
+    pruned_extrema,
+    turning_points,
+)
+from livelaban.segment.peaks.spaced import SpacedPicker, spaced_peaks
+from livelaban.segment.peaks.threshold import (
+    ThresholdPicker,
+    dynamic_threshold,
+    threshold_peaks,
+)
+from livelaban.stage import Picker
+
+METHODS = ("threshold", "extrema")
+
+__all__ = [
+    "LOCATES", "METHODS", "ExtremaPicker", "Peak", "SpacedPicker", "ThresholdPicker", "dynamic_threshold",
+    "extrema_peaks", "make_picker", "make_pickers", "offline_peaks", "pruned_extrema", "spaced_peaks",
+    "threshold_peaks", "turning_points",
+]
+
+
+def make_picker(method: str, *, window: int = 100, min_peak: float = 20.0, prune: float = 20.0,
+                locate: str = "max", min_gap: int = 0) -> Picker:
+    """The picker named by `peaks.method` in the config: "threshold" or "extrema", located by `locate`
+    (the extrema picker's centroid reaches ``window // 2`` bins, as the threshold picker's does), wrapped in
+    a `SpacedPicker` when `min_gap` > 0."""
+    if method == "threshold":
+        picker = ThresholdPicker(window=window, min_peak=min_peak, locate=locate)
+    elif method == "extrema":
+        picker = ExtremaPicker(prune=prune, locate=locate, reach=max(1, window // 2))
+    else:
+        check_choice("peaks.method", method, METHODS)
+    if check_int("min_gap", min_gap, low=0) > 0:
+        return SpacedPicker(picker=picker, min_gap=min_gap)
+    return picker
+
+
+def offline_peaks(hist: np.ndarray, cfg) -> list[Peak]:
+    """The offline reference of the final picker a `PeaksConfig` makes, on a whole histogram."""
+    return make_pickers(cfg)[0].peaks_in(np.asarray(hist, dtype=np.float64))
+
+
+def make_pickers(cfg):
+    """The final picker and, when ``cfg.provisional``, the provisional one, from a `PeaksConfig`.
+
+    The provisional picker runs on the end-vote histogram (see the module docstring); its `min_peak` and
+    `prune` are scaled by ``cfg.provisional_scale``; `locate` and `min_gap` are the final picker's.
+    """
+    kw = {"window": cfg.window, "locate": cfg.locate, "min_gap": cfg.min_gap}
+    final = make_picker(cfg.method, min_peak=cfg.min_peak, prune=cfg.prune, **kw)
+    if not cfg.provisional:
+        return final, None
+    scale = check_number("peaks.provisional_scale", cfg.provisional_scale, low=0.0, strict=True)
+    prov = make_picker(cfg.method, min_peak=cfg.min_peak * scale, prune=cfg.prune * scale, **kw)
+    return final, prov
