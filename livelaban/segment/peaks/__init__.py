@@ -60,6 +60,7 @@ def make_picker(method: str, *, window: int = 100, min_peak: float = 20.0, prune
     """The picker named by `peaks.method` in the config: "threshold" or "extrema", located by `locate`
     (the extrema picker's centroid reaches ``window // 2`` bins, as the threshold picker's does), wrapped in
     a `SpacedPicker` when `min_gap` > 0."""
+    picker: Picker
     if method == "threshold":
         picker = ThresholdPicker(window=window, min_peak=min_peak, locate=locate)
     elif method == "extrema":

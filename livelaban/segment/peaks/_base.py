@@ -38,7 +38,7 @@ class Stream:
     """
 
     def _start(self) -> None:
-        self._first: int | None = None
+        self._first = 0  # the stream's first bin, once a bin was taken (`_n` > 0)
         self._n = 0
         self._ended = False
 
@@ -46,7 +46,7 @@ class Stream:
         frame = int(frame)
         if self._ended:
             raise InvariantError(f"bin {frame}: the picker was flushed (reset() starts a new stream)")
-        if self._first is None:
+        if self._n == 0:
             self._first = frame
         elif frame != self._first + self._n:
             raise InvariantError(f"bin {frame}: expected bin {self._first + self._n} (bins must arrive in order)")
@@ -65,6 +65,6 @@ class Stream:
 
     def _settled_end(self) -> int | None:
         """`settled` before the first bin and after the end; None while the stream runs."""
-        if self._first is None:
+        if self._n == 0:
             return NOT_STARTED
         return self._first + self._n if self._ended else None

@@ -120,7 +120,6 @@ class ThresholdPicker(Stream):
         end = self._settled_end()
         if end is not None:
             return end
-        assert self._first is not None
         return self._first + (self._open_i if self._open else self._next)
 
     def flush(self) -> list[Peak]:
