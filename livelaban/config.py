@@ -59,8 +59,20 @@ class ScorerConfig:
 
 
 @dataclass(frozen=True)
+class CausalPeaksConfig:
+    """One fast picker (`peaks.method: causal`; `livelaban.segment.peaks.causal`)."""
+
+    window: int = 100
+    min_peak: float = 2.0
+    pre: int = 5
+    fall: int = 2
+    min_gap: int = 30
+    locate: Literal["max", "centroid"] = "max"
+
+
+@dataclass(frozen=True)
 class PeaksConfig:
-    method: Literal["threshold", "extrema"] = "threshold"
+    method: Literal["threshold", "extrema", "causal"] = "threshold"
     window: int = 100
     min_peak: float = 2.0
     prune: float = 32.0
@@ -68,6 +80,8 @@ class PeaksConfig:
     provisional_scale: float = 0.5
     locate: Literal["max", "centroid"] = "centroid"
     min_gap: int = 30
+    causal: CausalPeaksConfig = field(default_factory=CausalPeaksConfig)
+    causal_provisional: CausalPeaksConfig = field(default_factory=CausalPeaksConfig)
 
 
 @dataclass(frozen=True)
@@ -186,11 +200,16 @@ def load_config(path: str | Path) -> Config:
 
 def replace_in(cfg: Config, dotted: str, value: Any) -> Config:
     """A copy of `cfg` with one setting changed, ``replace_in(cfg, "source.url", "replay:x.c3d")``."""
-    section, _, key = dotted.partition(".")
-    if not key:
+    *path, key = dotted.split(".")
+    if not path:
         raise ConfigError(f"{dotted}: expected section.key")
     data = dataclasses.asdict(cfg)
-    if section not in data or key not in data[section]:
+    node = data
+    for part in path:
+        if not isinstance(node.get(part), dict):
+            raise ConfigError(f"{dotted}: unknown key")
+        node = node[part]
+    if key not in node:
         raise ConfigError(f"{dotted}: unknown key")
-    data[section][key] = value
+    node[key] = value
     return config_from_dict(data)

@@ -18,13 +18,13 @@ confirmed later.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 
 import numpy as np
 
-from livelaban.errors import ConfigError, InvariantError
+from livelaban.errors import InvariantError
 from livelaban.output.events import Boundary, Event, Segment
+from livelaban.segment.checks import check_int, check_number
 from livelaban.segment.histogram import BoundaryHistogram
 from livelaban.segment.scorer import IncrementalScorer
 from livelaban.stage import Picker, Stage
@@ -54,13 +54,9 @@ class Segmenter:
                  rate_hz: float = 30.0, time_origin_s: float = 0.0, match_tol: int = 10,
                  performer: str = "0", effort_horizon: int = 2048, keep_trace: bool = False,
                  start_weight: float = 1.0) -> None:
-        if rate_hz <= 0:
-            raise ConfigError(f"rate_hz must be > 0, got {rate_hz!r}")
-        if not (isinstance(start_weight, (int, float)) and math.isfinite(start_weight) and start_weight >= 0):
-            raise ConfigError(f"start_weight must be a finite number >= 0, got {start_weight!r}")
-        self.start_weight = float(start_weight)
-        if match_tol < 0:
-            raise ConfigError(f"match_tol must be >= 0 frames, got {match_tol!r}")
+        check_number("rate_hz", rate_hz, low=0.0, strict=True)
+        self.start_weight = check_number("start_weight", start_weight, low=0.0)
+        check_int("match_tol", match_tol, low=0, unit="frames")
         self.features, self.scorer = features, scorer
         self.picker, self.provisional_picker = picker, provisional_picker
         self.rate_hz, self.time_origin_s = float(rate_hz), float(time_origin_s)

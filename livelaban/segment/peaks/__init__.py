@@ -32,6 +32,7 @@ import numpy as np
 
 from livelaban.segment.checks import check_choice, check_int, check_number
 from livelaban.segment.peaks._base import LOCATES, Peak
+from livelaban.segment.peaks.causal import CausalPicker, causal_peaks
 from livelaban.segment.peaks.extrema import (
     ExtremaPicker,
     extrema_peaks,
@@ -46,18 +47,19 @@ from livelaban.segment.peaks.threshold import (
 )
 from livelaban.stage import Picker
 
-METHODS = ("threshold", "extrema")
+METHODS = ("threshold", "extrema", "causal")
+PAPER_METHODS = ("threshold", "extrema")
 
 __all__ = [
-    "LOCATES", "METHODS", "ExtremaPicker", "Peak", "SpacedPicker", "ThresholdPicker", "dynamic_threshold",
+    "LOCATES", "METHODS", "PAPER_METHODS", "CausalPicker", "ExtremaPicker", "causal_peaks", "Peak", "SpacedPicker", "ThresholdPicker", "dynamic_threshold",
     "extrema_peaks", "make_picker", "make_pickers", "offline_peaks", "pruned_extrema", "spaced_peaks",
-    "threshold_peaks", "turning_points",
+    "causal_picker", "threshold_peaks", "turning_points",
 ]
 
 
 def make_picker(method: str, *, window: int = 100, min_peak: float = 20.0, prune: float = 20.0,
                 locate: str = "max", min_gap: int = 0) -> Picker:
-    """The picker named by `peaks.method` in the config: "threshold" or "extrema", located by `locate`
+    """The paper's picker named by `peaks.method` in the config: "threshold" or "extrema", located by `locate`
     (the extrema picker's centroid reaches ``window // 2`` bins, as the threshold picker's does), wrapped in
     a `SpacedPicker` when `min_gap` > 0."""
     picker: Picker
@@ -66,7 +68,7 @@ def make_picker(method: str, *, window: int = 100, min_peak: float = 20.0, prune
     elif method == "extrema":
         picker = ExtremaPicker(prune=prune, locate=locate, reach=max(1, window // 2))
     else:
-        check_choice("peaks.method", method, METHODS)
+        check_choice("peaks.method", method, PAPER_METHODS)
     if check_int("min_gap", min_gap, low=0) > 0:
         return SpacedPicker(picker=picker, min_gap=min_gap)
     return picker
@@ -77,12 +79,24 @@ def offline_peaks(hist: np.ndarray, cfg) -> list[Peak]:
     return make_pickers(cfg)[0].peaks_in(np.asarray(hist, dtype=np.float64))
 
 
-def make_pickers(cfg):
+def causal_picker(cfg) -> CausalPicker:
+    """The fast picker a `CausalPeaksConfig` describes."""
+    return CausalPicker(window=cfg.window, min_peak=cfg.min_peak, pre=cfg.pre, fall=cfg.fall,
+                        min_gap=cfg.min_gap, locate=cfg.locate)
+
+
+def make_pickers(cfg) -> tuple[Picker, Picker | None]:
     """The final picker and, when ``cfg.provisional``, the provisional one, from a `PeaksConfig`.
 
-    The provisional picker runs on the end-vote histogram (see the module docstring); its `min_peak` and
-    `prune` are scaled by ``cfg.provisional_scale``; `locate` and `min_gap` are the final picker's.
+    ``method: causal``: the fast pickers, `peaks.causal` on every vote and `peaks.causal_provisional` on the
+    end votes. The paper's methods: the provisional picker is the final one run on the end-vote histogram
+    (see the module docstring), its `min_peak` and `prune` scaled by ``cfg.provisional_scale``; `locate`
+    and `min_gap` are the final picker's.
     """
+    check_choice("peaks.method", cfg.method, METHODS)
+    if cfg.method == "causal":
+        final: Picker = causal_picker(cfg.causal)
+        return final, causal_picker(cfg.causal_provisional) if cfg.provisional else None
     kw = {"window": cfg.window, "locate": cfg.locate, "min_gap": cfg.min_gap}
     final = make_picker(cfg.method, min_peak=cfg.min_peak, prune=cfg.prune, **kw)
     if not cfg.provisional:
