@@ -124,35 +124,60 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_events(events: list, out, fmt: str) -> None:
+def _event_record(e) -> dict:
+    """One event as `livelaban run` sends it, with `kind`, `frame`, `t_s`, `decided_at` and `status`
+    (a segment: its start, final, with its end and Effort); NaN becomes null."""
+    from dataclasses import asdict
+
+    from livelaban.output.events import Boundary
+
+    if isinstance(e, Boundary):
+        d = {"kind": "boundary", **asdict(e)}
+    else:
+        d = {"kind": "segment", "frame": e.start, "t_s": e.t_start_s, "decided_at": e.decided_at,
+             "status": "final", **asdict(e), "effort": [None if x != x else x for x in e.effort]}
+    return {k: (None if isinstance(v, float) and v != v else v) for k, v in d.items()}
+
+
+def _write_events(events: list, out, fmt: str, *, all_events: bool = False) -> None:
     import csv
     import json
     from dataclasses import asdict
 
     from livelaban.output.events import Boundary, Segment
 
-    finals = [e for e in events if isinstance(e, Boundary) and e.status == "final"]
+    finals = [e for e in events if isinstance(e, Boundary) and (all_events or e.status == "final")]
     segments = [e for e in events if isinstance(e, Segment)]
     if fmt == "json":
         def clean(d):
             return {k: (None if isinstance(v, float) and v != v else v) for k, v in d.items()}
 
-        doc = {
-            "boundaries": [clean(asdict(b)) for b in finals],
-            "segments": [clean({**asdict(s), "effort": [None if x != x else x for x in s.effort]}) for s in segments],
-        }
+        if all_events:
+            doc: dict = {"events": [_event_record(e) for e in events if isinstance(e, (Boundary, Segment))]}
+        else:
+            doc = {
+                "boundaries": [clean(asdict(b)) for b in finals],
+                "segments": [clean({**asdict(s), "effort": [None if x != x else x for x in s.effort]})
+                             for s in segments],
+            }
         json.dump(doc, out, indent=1)
         out.write("\n")
         return
     w = csv.writer(out)
+    status = ["status"] if all_events else []  # --all-events: one more column, the rows in the order sent
     w.writerow(["kind", "performer", "frame", "t_s", "strength", "decided_at", "end_frame", "t_end_s",
-                "space", "time", "weight", "flow"])
-    for b in finals:
-        w.writerow(["boundary", b.performer, b.frame, f"{b.t_s:.4f}", f"{b.strength:.4f}", b.decided_at,
-                    "", "", "", "", "", ""])
-    for sg in segments:
-        w.writerow(["segment", sg.performer, sg.start, f"{sg.t_start_s:.4f}", "", sg.decided_at, sg.end,
-                    f"{sg.t_end_s:.4f}", *(f"{x:.4f}" for x in sg.effort)])
+                "space", "time", "weight", "flow", *status])
+
+    def row(e) -> list:
+        if isinstance(e, Boundary):
+            return ["boundary", e.performer, e.frame, f"{e.t_s:.4f}", f"{e.strength:.4f}", e.decided_at,
+                    "", "", "", "", "", "", *([e.status] if all_events else [])]
+        return ["segment", e.performer, e.start, f"{e.t_start_s:.4f}", "", e.decided_at, e.end,
+                f"{e.t_end_s:.4f}", *(f"{x:.4f}" for x in e.effort), *(["final"] if all_events else [])]
+
+    ordered = [e for e in events if isinstance(e, (Boundary, Segment))] if all_events else [*finals, *segments]
+    for e in ordered:
+        w.writerow(row(e))
 
 
 def _cmd_segment(args: argparse.Namespace) -> int:
@@ -160,9 +185,9 @@ def _cmd_segment(args: argparse.Namespace) -> int:
     fmt = args.format or ("json" if args.output and args.output.endswith(".json") else "csv")
     if args.output:
         with open(args.output, "w", newline="") as out:
-            _write_events(events, out, fmt)
+            _write_events(events, out, fmt, all_events=args.all_events)
     else:
-        _write_events(events, sys.stdout, fmt)
+        _write_events(events, sys.stdout, fmt, all_events=args.all_events)
     return 0
 
 
@@ -192,6 +217,7 @@ def read_truth(path: str, *, rate_hz: float = 30.0) -> list[int]:
 def _cmd_eval(args: argparse.Namespace) -> int:
     from livelaban.evaluate import (
         boundary_scores,
+        by_status,
         flat_scores,
         format_table5,
         latency_stats,
@@ -212,6 +238,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     for status, st in latency_stats([e for e in events if isinstance(e, Boundary)], fps=rate).items():
         print(f"latency {status}: n {st['n']}, p50 {st['p50_s']:.2f} s, p95 {st['p95_s']:.2f} s, "
               f"max {st['max_s']:.2f} s")
+    report = by_status(events, truth, fps=rate, n_frames=n_frames)
+    prov = report["provisional"]["scores"]["tolerances"]
+    print("provisional " + ", ".join(f"F1@{tol:g}s: {sc['f1']:.3f}" for tol, sc in prov.items())
+          + f"; retracted share: {report['retracted_share']:.3f}")
     return 0
 
 
@@ -322,6 +352,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="a recording (or a driver URL)")
     p.add_argument("-o", "--output", help="output file (default: stdout)")
     p.add_argument("--format", choices=["csv", "json"], help="default: from the output's extension, else csv")
+    p.add_argument("--all-events", action="store_true",
+                   help="every event as `run` sends it (provisional, final, retracted boundaries, segments), "
+                        "in that order, each with its status")
     p.add_argument("--config", help="settings file")
     p.set_defaults(func=_cmd_segment)
 

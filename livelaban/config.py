@@ -68,6 +68,8 @@ class CausalPeaksConfig:
     fall: int = 2
     min_gap: int = 30
     locate: Literal["max", "centroid"] = "max"
+    drop: float = 0.0
+    shift: int = 0
 
 
 @dataclass(frozen=True)

@@ -230,3 +230,33 @@ def latency_stats(events: Iterable, *, fps: float = 30.0) -> dict:
             "max_s": mx / fps,
         }
     return out
+
+
+def by_status(events: Iterable, truth: Iterable, *, fps: float = 30.0, n_frames: int | None = None) -> dict:
+    """Provisional and final boundaries, each scored on its own against `truth` (`boundary_scores`), with their
+    decision latency (`latency_stats`) and the share of provisional boundaries later retracted.
+
+    Returns ``{"provisional": {"scores", "latency"}, "final": {...}, "retracted": {"latency"},
+    "retracted_share": retracted / provisional (NaN without provisional boundaries)}``.
+
+    Examples:
+        >>> evs = [Boundary(10, 0.3, 5.0, 20, "provisional"), Boundary(40, 1.3, 5.0, 50, "provisional"),
+        ...        Boundary(11, 0.4, 6.0, 125, "final"), Boundary(40, 1.3, 5.0, 150, "retracted")]
+        >>> r = by_status(evs, [12], n_frames=300)
+        >>> r["provisional"]["scores"]["tolerances"][0.5]["f1"], r["final"]["scores"]["tolerances"][0.5]["f1"]
+        (0.6666666666666666, 1.0)
+        >>> r["retracted_share"], r["provisional"]["latency"]["p50_frames"], r["final"]["latency"]["p50_frames"]
+        (0.5, 10.0, 114.0)
+    """
+    boundaries = [e for e in events if isinstance(e, Boundary)]
+    truth = list(truth)
+    lat = latency_stats(boundaries, fps=fps)
+    out: dict = {}
+    for status in ("provisional", "final"):
+        pred = [e.frame for e in boundaries if e.status == status]
+        out[status] = {"scores": boundary_scores(pred, truth, fps=fps, n_frames=n_frames), "latency": lat[status]}
+    out["retracted"] = {"latency": lat.get("retracted", latency_stats([], fps=fps)["final"])}
+    n_prov = out["provisional"]["latency"]["n"]
+    n_gone = out["retracted"]["latency"]["n"]
+    out["retracted_share"] = n_gone / n_prov if n_prov else math.nan
+    return out

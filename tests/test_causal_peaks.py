@@ -22,7 +22,8 @@ any_hist = st.one_of(int_hists, float_hists, walk_hists)
 shapes = st.fixed_dictionaries({
     "window": st.sampled_from([1, 4, 30, 100]), "min_peak": st.sampled_from([0.0, 2.0, 8.0]),
     "pre": st.sampled_from([0, 3, 8]), "fall": st.sampled_from([1, 2, 5]), "min_gap": st.sampled_from([0, 10, 30]),
-    "locate": st.sampled_from(["max", "centroid"]),
+    "locate": st.sampled_from(["max", "centroid"]), "drop": st.sampled_from([0.0, 2.0]),
+    "shift": st.sampled_from([0, -3, 4]),
 })
 
 
@@ -43,8 +44,9 @@ def test_online_equals_offline_boundaries_and_decision_bins(hist, kw):
     # the lag is fixed: every boundary decided `fall` bins after its peak bin (or by the end of the stream)
     for f, h, at in offline:
         if at < len(hist):
-            peak = [p for p in range(max(0, at - kw["fall"]), at + 1) if hist[p] == h]
-            assert at - kw["fall"] in peak
+            p = at - kw["fall"]
+            assert hist[p] == h and h - hist[at] >= kw["drop"]
+            assert abs(f - kw["shift"] - p) <= (kw["fall"] if kw["locate"] == "centroid" else 0)
     # flush drained and kept the state; reset then replay (at another first frame) is identical
     assert picker.flush() == [] and (picker.settled == len(hist) or len(hist) == 0)
     picker.reset()
@@ -79,6 +81,9 @@ def test_hand_made_peaks_and_what_stops_them():
     # a higher threshold: the bump at 32 (5, its past 30 bins' mean 68 / 30) no longer rises 3 above it;
     # the plateau at 61 (6, mean 62 / 30) still does
     assert [f for f, _, _ in causal_peaks(hist, window=30, min_peak=6.0, pre=5, fall=2, min_gap=0)] == [20, 61]
+    # drop 3: the plateau at 61 falls only 2 in its 2 bins of fall (6 to 4); shift 3 reports 3 frames later
+    got = causal_peaks(hist, window=30, min_peak=4.0, pre=5, fall=2, min_gap=0, drop=3.0, shift=3)
+    assert got == [(23, 9.0, 22), (35, 5.0, 34)]
     # centroid of bins 18 .. 22 weighted by their rise over the threshold: 20 (symmetric enough)
     assert causal_peaks(hist, window=30, min_peak=4.0, fall=2, min_gap=0, locate="centroid")[0][:2] == (20, 9.0)
 

@@ -190,3 +190,50 @@ def test_start_weight_online_equals_offline(model):
     assert finals == picker.peaks_in(hist) and len(finals) >= 3
     with pytest.raises(ConfigError, match=r"start_weight must be a finite number >= 0.0, got -1"):
         Segmenter(features=feats, scorer=scorer, picker=picker, start_weight=-1)
+
+
+@pytest.mark.parametrize("locate", ["max", "centroid"])
+def test_causal_pickers_online_equal_offline_with_decision_frames(model, locate):
+    """The fast pickers through the whole segmenter: final boundaries on every vote and provisional ones on
+    the end votes are the offline references' (`causal_peaks`), each decided at the model frame that the
+    reference's decision bin and the stated lags give: bin + fall + bin lag + feature lag."""
+    from livelaban.segment.histogram import segment_votes
+    from livelaban.segment.peaks import CausalPicker, causal_peaks
+    from livelaban.segment.scorer import classify
+
+    points = _motion(900, seed=1)
+    final_kw = {"window": 100, "min_peak": 10.0, "pre": 5, "fall": 2, "min_gap": 20, "locate": locate}
+    prov_kw = {"window": 60, "min_peak": 4.0, "pre": 3, "fall": 3, "min_gap": 20, "locate": locate}
+    seg = _segmenter(model, CausalPicker(**final_kw), CausalPicker(**prov_kw))
+    assert seg.final_lag == seg.features.lag + seg.final_bin_lag + 2
+    assert seg.provisional_lag == seg.features.lag + seg.end_bin_lag + 3
+    events = _feed(seg, points)
+    last = len(points) - 1
+    hist = np.asarray(seg.trace)
+    n_ends = hist.size
+    rows = _offline_rows(points, seg.scorer, model.feature_index)[:n_ends]
+    _, ratings = score_offline(rows, model, min_len=20, max_len=100, confidence=0.0)
+    keys = sorted(ratings)
+    w = classify(np.stack([ratings[k] for k in keys]), vote="hard", confidence=0.45)
+    end_hist = histogram_offline(segment_votes([k[0] for k in keys], [k[1] for k in keys], w, start_weight=0.0),
+                                 n_ends)
+
+    def expected(reference, bin_lag):
+        return [(f, h, last if at >= n_ends else min(last, at + bin_lag + seg.features.lag))
+                for f, h, at in reference]
+
+    def got(status):
+        return [(e.frame, e.strength, e.decided_at) for e in events if isinstance(e, Boundary) and e.status == status]
+
+    finals = expected(causal_peaks(hist, **final_kw), seg.final_bin_lag)
+    provs = expected(causal_peaks(end_hist, **prov_kw), seg.end_bin_lag)
+    assert got("final") == finals and len(finals) >= 3
+    assert got("provisional") == provs and len(provs) >= 3
+    # the fixed lag, stated: every boundary not confirmed by the end of the stream is decided exactly then
+    # (relative to its peak bin; the centroid may sit a few bins either side)
+    for f, _, at in finals:
+        if at < last:
+            assert abs(at - f - seg.final_lag) <= (2 if locate == "centroid" else 0)
+    gone = {f for f, *_ in got("retracted")}
+    for f, *_ in provs:  # each resolved: confirmed by a final boundary within match_tol, or retracted
+        assert f in gone or any(abs(g - f) <= seg.match_tol for g, *_ in finals)

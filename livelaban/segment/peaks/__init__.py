@@ -82,7 +82,7 @@ def offline_peaks(hist: np.ndarray, cfg) -> list[Peak]:
 def causal_picker(cfg) -> CausalPicker:
     """The fast picker a `CausalPeaksConfig` describes."""
     return CausalPicker(window=cfg.window, min_peak=cfg.min_peak, pre=cfg.pre, fall=cfg.fall,
-                        min_gap=cfg.min_gap, locate=cfg.locate)
+                        min_gap=cfg.min_gap, locate=cfg.locate, drop=cfg.drop, shift=cfg.shift)
 
 
 def make_pickers(cfg) -> tuple[Picker, Picker | None]:

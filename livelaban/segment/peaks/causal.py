@@ -2,18 +2,23 @@
 online peak picking, with a confirmation), online with a fixed lag, and its offline reference.
 
 Bin p is a boundary when, all at once:
-- it is the highest of the `pre` bins before it (ties allowed) and higher than each of the `fall` bins
-  after it (the stream's end counts as a fall: `flush` judges the last bins on the bins that exist);
+- it is the highest of the `pre` bins before it (ties allowed), higher than each of the `fall` bins after
+  it, and the last of those lies at least `drop` below it (the stream's end counts as a fall: `flush`
+  judges the last bins on the bins that exist);
 - it rises more than ``min_peak / 2`` above its dynamic threshold, the mean of the last `window` bins up to
   and including it (fewer at the start of the stream): past bins only, as madmom's online mode has it;
 - it comes at least `min_gap` bins after the last boundary (the first one stays, as madmom's ``combine``
   keeps it: no boundary waits for a later, higher one).
 
-With ``locate="centroid"`` the boundary is the centre of mass of bins p − fall .. p + fall, each weighted by
-how far it rises above p's threshold (the height stays p's).
+The boundary is reported at p + `shift` (a calibration: the end-vote histogram peaks some frames before the
+boundary it marks; `bench/tune_segmenter.py` chooses it). With ``locate="centroid"``, at the centre of mass
+of bins p − fall .. p + fall instead, each weighted by how far it rises above p's threshold, plus `shift`
+(the height stays p's).
 
-Lag: every boundary at bin p is decided when bin p + fall arrives, never later: ``lag = fall``. The paper's
-pickers decide when the histogram falls below a threshold centred 50 bins ahead, 50 to 80 bins later.
+Lag: every boundary at bin p is decided when bin p + fall arrives, never later: ``lag = fall`` bins after
+the peak bin (the event's latency, counted from its reported frame, is ``fall − shift`` plus the bin's own
+lag). The paper's pickers decide when the histogram falls below a threshold centred 50 bins ahead, 50 to 80
+bins later.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import math
 import numpy as np
 
 from livelaban.errors import BadFrame
-from livelaban.segment.checks import check_int, check_number
+from livelaban.segment.checks import check_int, check_number, require
 from livelaban.segment.peaks._base import Peak, Stream, centre, check_locate
 
 Decision = tuple[int, float, int]
@@ -43,13 +48,16 @@ class CausalPicker(Stream):
     """
 
     def __init__(self, *, window: int = 100, min_peak: float = 2.0, pre: int = 5, fall: int = 2,
-                 min_gap: int = 30, locate: str = "max") -> None:
+                 min_gap: int = 30, locate: str = "max", drop: float = 0.0, shift: int = 0) -> None:
         self.window = check_int("window", window, low=1, unit="bins")
         self.min_peak = check_number("min_peak", min_peak, low=0.0)
         self.pre = check_int("pre", pre, low=0, unit="bins")
         self.fall = check_int("fall", fall, low=1, unit="bins")
         self.min_gap = check_int("min_gap", min_gap, low=0, unit="bins")
         self.locate = check_locate(locate)
+        self.drop = check_number("drop", drop, low=0.0)
+        require(not isinstance(shift, bool) and isinstance(shift, int), "shift", "an int (frames)", shift)
+        self.shift = shift
         self.lag = self.fall
         self._size = max(self.window, self.pre, self.fall) + self.fall + 1
         self.reset()
@@ -67,6 +75,8 @@ class CausalPicker(Stream):
         v = buf[j % size]
         if any(buf[q % size] >= v for q in range(j + 1, last + 1)):
             return []
+        if last == j + self.fall and v - buf[last % size] < self.drop:
+            return []
         if any(buf[q % size] > v for q in range(max(0, j - self.pre), j)):
             return []
         if self._last is not None and j - self._last < self.min_gap:
@@ -77,10 +87,10 @@ class CausalPicker(Stream):
             return []
         self._last = j
         if self.locate == "max":
-            return [(self._first + j, v)]
+            return [(self._first + j + self.shift, v)]
         frames = range(max(0, j - self.fall), last + 1)
         weights = [max(0.0, buf[q % size] - mean) for q in frames]
-        return [(self._first + centre(j, frames, weights), v)]
+        return [(self._first + centre(j, frames, weights) + self.shift, v)]
 
     def process(self, frame: int, value: float) -> list[Peak]:
         """Take bin `frame`; return the boundary it confirmed (bin `frame` − fall), if any."""
@@ -99,7 +109,7 @@ class CausalPicker(Stream):
         end = self._settled_end()
         if end is not None:
             return end
-        return self._first + self._next - (self.fall if self.locate == "centroid" else 0)
+        return self._first + self._next + self.shift - (self.fall if self.locate == "centroid" else 0)
 
     def flush(self) -> list[Peak]:
         """End of stream: judge the last `fall` bins on the bins that exist (the end counts as a fall), once;
@@ -115,15 +125,16 @@ class CausalPicker(Stream):
     def peaks_in(self, values: np.ndarray, first_frame: int = 0) -> list[Peak]:
         """The offline picker on a window of bins (its edges taken as the stream's ends); state untouched."""
         found = causal_peaks(values, window=self.window, min_peak=self.min_peak, pre=self.pre, fall=self.fall,
-                             min_gap=self.min_gap, locate=self.locate)
+                             min_gap=self.min_gap, locate=self.locate, drop=self.drop, shift=self.shift)
         return [(f + first_frame, h) for f, h, _ in found]
 
 
 def causal_peaks(hist: np.ndarray, *, window: int = 100, min_peak: float = 2.0, pre: int = 5, fall: int = 2,
-                 min_gap: int = 30, locate: str = "max") -> list[Decision]:
+                 min_gap: int = 30, locate: str = "max", drop: float = 0.0, shift: int = 0) -> list[Decision]:
     """Offline `CausalPicker` on a whole histogram: (frame, height, decided at bin), the decision bin being
     the peak's + `fall`, or ``len(hist)`` for one the end of the stream confirmed."""
-    CausalPicker(window=window, min_peak=min_peak, pre=pre, fall=fall, min_gap=min_gap, locate=locate)  # checks
+    CausalPicker(window=window, min_peak=min_peak, pre=pre, fall=fall, min_gap=min_gap, locate=locate, drop=drop,
+                 shift=shift)  # checks the parameters
     h = np.asarray(hist, dtype=np.float64)
     if h.ndim != 1 or not np.isfinite(h).all():
         raise BadFrame(f"histogram must be 1-D and finite, got shape {h.shape}")
@@ -134,6 +145,8 @@ def causal_peaks(hist: np.ndarray, *, window: int = 100, min_peak: float = 2.0, 
         ok[: n - d] &= h[: n - d] > h[d:]
     for d in range(1, min(pre, n - 1) + 1):
         ok[d:] &= h[d:] >= h[: n - d]
+    if fall < n:
+        ok[: n - fall] &= h[: n - fall] - h[fall:] >= drop
     out: list[Decision] = []
     last = None
     for p in np.flatnonzero(ok).tolist():
@@ -147,9 +160,9 @@ def causal_peaks(hist: np.ndarray, *, window: int = 100, min_peak: float = 2.0, 
         last = p
         decided = p + fall if p + fall < n else n
         if locate == "max":
-            out.append((p, v, decided))
+            out.append((p + shift, v, decided))
             continue
         frames = range(max(0, p - fall), min(n, p + fall + 1))
         weights = [max(0.0, float(h[q]) - mean) for q in frames]
-        out.append((centre(p, frames, weights), v, decided))
+        out.append((centre(p, frames, weights) + shift, v, decided))
     return out
