@@ -3,10 +3,12 @@
 Prints, side by side in one run:
 - per model frame (30 Hz): p50, p99 and max of the whole chain (map + resample + normalise + features +
   rating + histogram + pickers), and of its stages measured separately;
+- the pickers alone, per histogram bin, for each `peaks.method` (final and provisional picker together, on
+  the session's final histogram), the paper's and the fast ones in one run;
 - the offline real-time factor (session seconds per second of processing, as `livelaban segment` runs);
 - how many performers fit in real time on one core (33.3 ms / mean, and / p99).
 
-    python bench/bench_live.py [--model PATH] [--file replay/demo.c3d] [--threads 1]
+    python bench/bench_live.py [--model PATH] [--file replay/demo.c3d] [--threads 1] [--method causal]
 
 Times are wall clock on this machine with the given onnxruntime threads; run it on an idle machine.
 """
@@ -33,6 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--file", default=str(ROOT / "replay" / "demo.c3d"))
     ap.add_argument("--model", default="", help="ONNX model (default: the shipped one)")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--method", help="peaks.method of the chain (default: config.yaml's)")
     args = ap.parse_args(argv)
 
     from livelaban.drivers.base import open_driver
@@ -42,6 +45,8 @@ def main(argv: list[str] | None = None) -> int:
 
     cfg = replace_in(Config(), "model.path", args.model)
     cfg = replace_in(cfg, "model.threads", args.threads)
+    if args.method:
+        cfg = replace_in(cfg, "peaks.method", args.method)
     model = load_model(cfg)
     with open_driver(f"replay:{args.file}?speed=0") as driver:
         frames = list(driver)
@@ -76,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     rs = Resampler(source_rate_hz=info.rate_hz)
     nm = Normalizer(up_axis=info.up_axis)
     pts = [nm.apply(p) for f in frames for _, p in rs.process((f.t_s, mm.apply(f.positions)))]
-    seg = build_segmenter(cfg, model)
+    seg = build_segmenter(cfg, model, keep_trace=True)
     t_feat, t_score, t_rest = [], [], []
     for k, p in enumerate(pts):
         t0 = time.perf_counter()
@@ -95,12 +100,32 @@ def main(argv: list[str] | None = None) -> int:
         seg.process((k, p))
         t_rest.append((time.perf_counter() - t0) * 1e3)
 
+    # 3. The pickers alone, bin by bin, on the final histogram of that run: each method's pair.
+    from livelaban.segment.peaks import METHODS, make_pickers
+
+    hist = np.asarray(seg.trace).tolist()
+    t_pick: dict[str, np.ndarray] = {}
+    for method in METHODS:
+        final, prov = make_pickers(replace_in(cfg, "peaks.method", method).peaks)
+        us = []
+        for f, v in enumerate(hist):
+            t0 = time.perf_counter()
+            final.process(f, v)
+            if prov is not None:
+                prov.process(f, v)
+            us.append((time.perf_counter() - t0) * 1e6)
+        t_pick[method] = np.asarray(us)
+
     budget_ms = 1000.0 / cfg.resample.rate_hz
     print(f"\nper model frame ({len(ms)} frames at {cfg.resample.rate_hz:g} Hz, budget {budget_ms:.1f} ms)")
     print(f"  whole chain        {_pct(ms)}")
     print(f"  features           {_pct(np.asarray(t_feat))}")
     print(f"  scorer (rating)    {_pct(np.asarray(t_score))}")
     print(f"  segmenter          {_pct(np.asarray(t_rest))}")
+    print(f"\npickers alone, per bin (final + provisional, {len(hist)} bins; chain above: {cfg.peaks.method})")
+    for method, us in t_pick.items():
+        print(f"  {method:<10} p50 {np.percentile(us, 50):6.1f}  p99 {np.percentile(us, 99):6.1f}  "
+              f"mean {us.mean():6.1f} us")
     print(f"\noffline: {duration_s:.1f} s of session in {total_s:.2f} s = {duration_s / total_s:.1f}x real time")
     print(f"performers per core in real time: {budget_ms / ms.mean():.1f} (by mean), "
           f"{budget_ms / np.percentile(ms, 99):.1f} (by p99)")

@@ -6,8 +6,10 @@ Data sets, each segmented by the whole streaming pipeline (replay at speed 0, fr
 - CMU subject 86 trial 01 (`../shared/data/cmu86/86_01.amc`) against its behaviour boundaries (Time2State)
   and against the gesture-level Bonn intervals (every interval start and end a boundary, merged within 0.25 s).
 
-For each, both pickers: the paper's Table 5 layout (first boundaries), F1 at ±0.25, ±0.5 and ±1 s, mean
-error of matched pairs, boundaries per minute, and the decision latency of provisional and final boundaries.
+For each, the paper's two pickers and the fast ones (`peaks.method: causal`), all in one run: the paper's
+Table 5 layout (first boundaries), F1 at ±0.25, ±0.5 and ±1 s, mean error of matched pairs, boundaries per
+minute, the decision latency of provisional and final boundaries, and issue 14's table (provisional and final
+boundaries each scored, their latency against the targets, the share retracted).
 
     python bench/run_results.py [--model PATH] [--out docs/results.md]
 """
@@ -19,6 +21,7 @@ import csv
 import json
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 RATE = 30.0
+METHODS = ("threshold", "extrema", "causal")  # the paper's two pickers, then the fast ones
 
 
 def merge_close(frames, within: float) -> list[int]:
@@ -79,6 +83,38 @@ def run(url: str, cfg, model):
         events = list(pipe.run())
     n_frames = max(c.n_model_frames for c in pipe.chains.values())
     return events, n_frames, time.perf_counter() - t0
+
+
+TARGETS = "provisional p50 <= 0.5 s, p95 <= 1 s, F1 >= 0.8 x final F1; final p50 <= 3.7 s"
+
+
+def decided_row(name, truth, events, n_frames, method) -> str:
+    """One row of issue 14's table: provisional and final boundaries, each scored and timed."""
+    from livelaban.evaluate import by_status, match, table5
+    from livelaban.output.events import Boundary
+
+    r = by_status(events, truth, fps=RATE, n_frames=n_frames)
+    pl, fl = r["provisional"]["latency"], r["final"]["latency"]
+    pf1 = r["provisional"]["scores"]["tolerances"][0.5]["f1"]
+    ff1 = r["final"]["scores"]["tolerances"][0.5]["f1"]
+    finals = [e for e in events if isinstance(e, Boundary) and e.status == "final"]
+    at = {e.frame: e.decided_at for e in finals}
+    after = [at[int(p)] - t for p, t in match([e.frame for e in finals], truth, 0.5 * RATE)]
+    after_p50 = float(np.median(after)) / RATE if after else float("nan")
+    err = table5([e.frame for e in finals], truth, fps=RATE)["mean_difference"]
+    misses = []
+    if not pl["p50_s"] <= 0.5:
+        misses.append("prov p50")
+    if not pl["p95_s"] <= 1.0:
+        misses.append("prov p95")
+    if not pf1 >= 0.8 * ff1:
+        misses.append("prov F1")
+    if not fl["p50_s"] <= 3.7:
+        misses.append("final p50")
+    ratio = pf1 / ff1 if ff1 > 0 else float("nan")
+    return (f"| {name} | {method} | {pl['p50_s']:.2f} / {pl['p95_s']:.2f} s | {pf1:.2f} ({ratio:.2f} of final) | "
+            f"{r['retracted_share']:.2f} | {fl['p50_s']:.2f} / {fl['p95_s']:.2f} s | {after_p50:.2f} s | "
+            f"{ff1:.2f} | {err:.1f} | {', '.join(misses) or 'all met'} |")
 
 
 def section(name, truth, events, n_frames, wall_s, method, summary: list) -> list[str]:
@@ -139,16 +175,28 @@ def main(argv: list[str] | None = None) -> int:
     summary = ["## Summary", "",
                "| data set | picker | true / found | F1 at ±0.25 / 0.5 / 1 s | mean error, frames (±1 s; goal 9.2) "
                "| decision latency p50, provisional / final |", "|---|---|---|---|---|---|"]
+    decided = ["## Decided in time (issue 14)", "",
+               f"Targets: {TARGETS}; final F1 at ±0.5 s and mean error no worse than the paper's pickers'. "
+               "Latency is the decision frame minus the boundary's frame as the event states it (p50 / p95); "
+               "'final after truth' is the decision frame minus the true boundary it matched (±0.5 s), p50. "
+               f"The causal pickers: final {asdict(base.peaks.causal)}, provisional "
+               f"{asdict(base.peaks.causal_provisional)}.", "",
+               "| data set | picker | provisional latency p50 / p95 | provisional F1 at ±0.5 s | retracted share "
+               "| final latency p50 / p95 | final after truth, p50 | final F1 at ±0.5 s | mean error, frames (±1 s) "
+               "| targets |", "|---|---|---|---|---|---|---|---|---|---|"]
     sections: list[str] = ["## Per data set", ""]
+    runs: dict = {}  # (url, method) -> one pipeline run, shared by the truth sets of one recording
     for name, url, truth in truth_sets():
-        for method in ("threshold", "extrema"):
-            cfg = replace_in(base, "peaks.method", method)
-            events, n_frames, wall = run(url, cfg, model)
+        for method in METHODS:
+            if (url, method) not in runs:
+                runs[(url, method)] = run(url, replace_in(base, "peaks.method", method), model)
+                print(f"{url} / {method}: done in {runs[(url, method)][2]:.1f} s", file=sys.stderr)
+            events, n_frames, wall = runs[(url, method)]
             sections += section(name, truth, events, n_frames, wall, method, summary)
-            print(f"{name} / {method}: done in {wall:.1f} s", file=sys.stderr)
+            decided.append(decided_row(name, truth, events, n_frames, method))
     sections += ["## Data", "", "The CMU data used here was obtained from mocap.cs.cmu.edu. The database was created with "
                  "funding from NSF EIA-0196217. It is read from `../shared/data/cmu86/`, not shipped.", ""]
-    text = "\n".join(out + summary + [""] + sections)
+    text = "\n".join(out + summary + [""] + decided + [""] + sections)
     Path(args.out).write_text(text)
     print(text)
     return 0

@@ -15,7 +15,12 @@ Rule: of the settings whose mean F1 at ±0.5 s over the sessions is within 0.02 
 smallest mean boundary error of matched pairs at ±1 s (the paper's Table 5 error, goal 9.2 frames). The shared
 keys (confidence, start weight, locate, min_gap) are chosen by both pickers' mean at each one's best size.
 
-    python bench/tune_segmenter.py [--model PATH] [--seeds 1 2 3 4] [--cache DIR]
+The fast pickers (`peaks.method: causal`, `peaks.causal` on every vote, `peaks.causal_provisional` on the end
+votes) are chosen by the same rule on the same sessions, with the scorer's settings of config.yaml (shared with
+the paper's pickers, which stay as they are), over the grid `CAUSAL_GRID`; the paper's pickers at their config
+values are printed beside them (final and provisional), the yardstick for the default.
+
+    python bench/tune_segmenter.py [--model PATH] [--seeds 1 2 3 4] [--cache DIR] [--only paper|causal]
 """
 
 from __future__ import annotations
@@ -104,12 +109,64 @@ def pick(hist: np.ndarray, method: str, size: float, locate: str, min_gap: int, 
     return [f for f, _ in picker.peaks_in(hist)]
 
 
+CAUSAL_GRID = {  # `CausalPicker` keys; window 100 as the paper's moving average
+    "window": (100,), "min_peak": (0.0, 4.0, 8.0), "pre": (5, 20, 45), "fall": (1, 2, 3), "drop": (0.0, 1.0, 2.0, 4.0),
+    "min_gap": (15, 30), "shift": (-2, 0, 2, 4, 6, 8), "locate": ("max",),
+}
+
+
+def tune_causal(sessions, cfg) -> None:
+    """Choose `peaks.causal` (all votes) and `peaks.causal_provisional` (end votes); print them beside the
+    paper's pickers at their config values."""
+    from livelaban.evaluate import boundary_scores
+    from livelaban.segment.histogram import histogram_offline, segment_votes
+    from livelaban.segment.peaks import causal_peaks, make_pickers
+    from livelaban.segment.scorer import classify
+
+    fps = cfg.resample.rate_hz
+    hists = []
+    for starts, ends, ratings, n, truth in sessions:
+        w = classify(ratings, vote=cfg.scorer.vote, confidence=cfg.scorer.confidence)
+        full = histogram_offline(segment_votes(starts, ends, w, start_weight=cfg.scorer.start_weight), n)
+        end = histogram_offline(segment_votes(starts, ends, w, start_weight=0.0), n)
+        hists.append((full, end, truth, n))
+
+    def rate(preds_per_session) -> tuple:
+        rows = []
+        for pred, (_, _, truth, n) in zip(preds_per_session, hists):
+            t = boundary_scores(pred, truth, fps=fps, n_frames=n)["tolerances"]
+            rows.append((t[0.5]["f1"], _mae(t[1.0])))
+        a = np.array(rows)
+        return float(a[:, 0].mean()), float(a[:, 1].mean())
+
+    for method in ("threshold", "extrema"):
+        from livelaban.config import replace_in
+
+        final, prov = make_pickers(replace_in(cfg, "peaks.method", method).peaks)
+        f = rate([[b for b, _ in final.peaks_in(full)] for full, _, _, _ in hists])
+        p = rate([[b for b, _ in prov.peaks_in(end)] for _, end, _, _ in hists])
+        print(f"paper's {method} picker (config.yaml): final F1@0.5s {f[0]:.3f}, error {f[1]:.1f} frames; "
+              f"provisional F1@0.5s {p[0]:.3f}, error {p[1]:.1f} frames")
+    keys = list(CAUSAL_GRID)
+    for which, idx in (("causal", 0), ("causal_provisional", 1)):
+        rows = []
+        for values in itertools.product(*CAUSAL_GRID.values()):
+            kw = dict(zip(keys, values))
+            f1, err = rate([[b for b, _, _ in causal_peaks(h[idx], **kw)] for h in hists])
+            rows.append((f1, err, kw))
+        f1, err, kw = choose(rows)
+        lag = kw["fall"] - kw["shift"]
+        print(f"peaks.{which}: {kw}: F1@0.5s {f1:.3f}, error {err:.1f} frames (±1 s); decided {lag:+d} frames "
+              f"after the reported frame, plus the histogram's bin lag")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default="")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4])
     ap.add_argument("--cache", default="", help="folder for the ratings of each session (keyed by the model file)")
     ap.add_argument("--top", type=int, default=5, help="settings listed per picker")
+    ap.add_argument("--only", choices=["paper", "causal"], help="tune only the paper's pickers or only the fast ones")
     args = ap.parse_args(argv)
 
     from livelaban.config import Config, replace_in
@@ -132,6 +189,10 @@ def main(argv: list[str] | None = None) -> int:
               f"segments; least-factor confidence quantiles 10/50/90 %: "
               f"{np.quantile(least, [0.1, 0.5, 0.9]).round(3).tolist()}")
 
+    if args.only != "paper":
+        tune_causal(sessions, cfg)
+        if args.only == "causal":
+            return 0
     results: dict[tuple, list] = {}  # (method, confidence, start_weight, locate, min_gap, size) -> per session
     for c, sw in itertools.product(CONFIDENCES, START_WEIGHTS):
         for starts, ends, ratings, n, truth in sessions:

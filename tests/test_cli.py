@@ -61,11 +61,41 @@ def test_segment_csv_and_json(tmp_path, config_file, capsys):
     assert len(doc["segments"]) == len(bounds) - 1
 
 
+def test_segment_json_all_events_lists_what_run_sends(tmp_path, config_file):
+    """--all-events: provisional, final and retracted boundaries and segments, in the order they were decided,
+    each with frame, t_s, decided_at and status; the final boundaries are those of the default output."""
+    short = _short_demo(tmp_path)
+    plain, every = tmp_path / "plain.json", tmp_path / "all.json"
+    assert main(["segment", str(short), "-o", str(plain), "--config", str(config_file)]) == 0
+    assert main(["segment", str(short), "-o", str(every), "--all-events", "--config", str(config_file)]) == 0
+    events = json.loads(every.read_text())["events"]
+    for e in events:
+        assert {"kind", "frame", "t_s", "decided_at", "status"} <= set(e) and e["decided_at"] >= e["frame"]
+    kinds = {(e["kind"], e["status"]) for e in events}
+    assert {("boundary", "provisional"), ("boundary", "final"), ("segment", "final")} <= kinds
+    assert [e["decided_at"] for e in events] == sorted(e["decided_at"] for e in events)
+    finals = [e for e in events if e["kind"] == "boundary" and e["status"] == "final"]
+    assert finals == [{"kind": "boundary", **b} for b in json.loads(plain.read_text())["boundaries"]]
+    retracted = [e["frame"] for e in events if e["status"] == "retracted"]
+    provisional = [e["frame"] for e in events if e["status"] == "provisional"]
+    assert set(retracted) <= set(provisional)
+    rows = list(csv.DictReader(_segment_csv(tmp_path, short, config_file).open()))
+    assert [(r["kind"], int(r["frame"]), r["status"]) for r in rows] == [
+        (e["kind"], e["frame"], e["status"]) for e in events]
+
+
+def _segment_csv(tmp_path, short, config_file):
+    out = tmp_path / "all.csv"
+    assert main(["segment", str(short), "-o", str(out), "--all-events", "--config", str(config_file)]) == 0
+    return out
+
+
 def test_eval_prints_table5_and_f1(tmp_path, config_file, capsys):
     assert main(["eval", f"replay:{DEMO}?speed=0&end_s=20", "--truth", str(TRUTH), "--config", str(config_file)]) == 0
     out = capsys.readouterr().out
     assert "boundaries found" in out and "| Manual Boundaries |" in out and "F1@0.5s: " in out
     assert "latency final: n " in out and "latency provisional: n " in out
+    assert "provisional F1@0.25s: " in out and "F1@0.5s: " in out and "retracted share: " in out
 
 
 def test_plot_writes_a_png(tmp_path, config_file):
