@@ -109,18 +109,22 @@ def pick(hist: np.ndarray, method: str, size: float, locate: str, min_gap: int, 
     return [f for f, _ in picker.peaks_in(hist)]
 
 
-CAUSAL_GRID = {  # `CausalPicker` keys; window 100 as the paper's moving average
+CAUSAL_GRID = {  # `CausalPicker` keys (the fast provisional picker, end votes)
     "window": (100,), "min_peak": (0.0, 4.0, 8.0), "pre": (5, 20, 45), "fall": (1, 2, 3), "drop": (0.0, 1.0, 2.0, 4.0),
-    "min_gap": (15, 30), "shift": (-2, 0, 2, 4, 6, 8), "locate": ("max",),
+    "min_gap": (15, 30), "shift": (0, 2, 4, 6, 8, 10, 12), "locate": ("max",),
+}
+PAST_GRID = {  # the fast final picker: the paper's dual threshold on a past-only average (all votes)
+    "window": (30, 50, 70, 100), "min_peak": (0.0, 2.0, 4.0, 8.0, 12.0, 16.0), "locate": ("max", "centroid"),
 }
 
 
 def tune_causal(sessions, cfg) -> None:
-    """Choose `peaks.causal` (all votes) and `peaks.causal_provisional` (end votes); print them beside the
-    paper's pickers at their config values."""
+    """Choose `peaks.causal` (the final picker, all votes) and `peaks.causal_provisional` (end votes); print
+    them beside the paper's pickers at their config values, final and provisional."""
+    from livelaban.config import replace_in
     from livelaban.evaluate import boundary_scores
     from livelaban.segment.histogram import histogram_offline, segment_votes
-    from livelaban.segment.peaks import causal_peaks, make_pickers
+    from livelaban.segment.peaks import causal_peaks, make_pickers, threshold_peaks
     from livelaban.segment.scorer import classify
 
     fps = cfg.resample.rate_hz
@@ -140,24 +144,25 @@ def tune_causal(sessions, cfg) -> None:
         return float(a[:, 0].mean()), float(a[:, 1].mean())
 
     for method in ("threshold", "extrema"):
-        from livelaban.config import replace_in
-
-        final, prov = make_pickers(replace_in(cfg, "peaks.method", method).peaks)
+        paper = replace_in(replace_in(cfg, "peaks.method", method), "peaks.provisional_method", "same")
+        final, prov = make_pickers(paper.peaks)
         f = rate([[b for b, _ in final.peaks_in(full)] for full, _, _, _ in hists])
         p = rate([[b for b, _ in prov.peaks_in(end)] for _, end, _, _ in hists])
         print(f"paper's {method} picker (config.yaml): final F1@0.5s {f[0]:.3f}, error {f[1]:.1f} frames; "
               f"provisional F1@0.5s {p[0]:.3f}, error {p[1]:.1f} frames")
-    keys = list(CAUSAL_GRID)
-    for which, idx in (("causal", 0), ("causal_provisional", 1)):
-        rows = []
-        for values in itertools.product(*CAUSAL_GRID.values()):
-            kw = dict(zip(keys, values))
-            f1, err = rate([[b for b, _, _ in causal_peaks(h[idx], **kw)] for h in hists])
-            rows.append((f1, err, kw))
-        f1, err, kw = choose(rows)
-        lag = kw["fall"] - kw["shift"]
-        print(f"peaks.{which}: {kw}: F1@0.5s {f1:.3f}, error {err:.1f} frames (±1 s); decided {lag:+d} frames "
-              f"after the reported frame, plus the histogram's bin lag")
+    rows = []
+    for values in itertools.product(*PAST_GRID.values()):
+        kw = dict(zip(PAST_GRID, values))
+        rows.append((*rate([[b for b, _ in threshold_peaks(h[0], centred=False, **kw)] for h in hists]), kw))
+    f1, err, kw = choose(rows)
+    print(f"peaks.causal (final, past-only dual threshold, lag 0): {kw}: F1@0.5s {f1:.3f}, error {err:.1f} frames")
+    rows = []
+    for values in itertools.product(*CAUSAL_GRID.values()):
+        kw = dict(zip(CAUSAL_GRID, values))
+        rows.append((*rate([[b for b, _, _ in causal_peaks(h[1], **kw)] for h in hists]), kw))
+    f1, err, kw = choose(rows)
+    print(f"peaks.causal_provisional (end votes): {kw}: F1@0.5s {f1:.3f}, error {err:.1f} frames (±1 s); decided "
+          f"{kw['fall'] - kw['shift']:+d} frames after the reported frame, plus the end votes' bin lag")
 
 
 def main(argv: list[str] | None = None) -> int:

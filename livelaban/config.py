@@ -59,8 +59,17 @@ class ScorerConfig:
 
 
 @dataclass(frozen=True)
+class CausalThresholdConfig:
+    """The fast final picker (`peaks.method: causal`): the paper's dual threshold on a past-only average."""
+
+    window: int = 100
+    min_peak: float = 2.0
+    locate: Literal["max", "centroid"] = "max"
+
+
+@dataclass(frozen=True)
 class CausalPeaksConfig:
-    """One fast picker (`peaks.method: causal`; `livelaban.segment.peaks.causal`)."""
+    """The fast provisional picker (`peaks.provisional_method: causal`; `livelaban.segment.peaks.causal`)."""
 
     window: int = 100
     min_peak: float = 2.0
@@ -82,7 +91,8 @@ class PeaksConfig:
     provisional_scale: float = 0.5
     locate: Literal["max", "centroid"] = "centroid"
     min_gap: int = 30
-    causal: CausalPeaksConfig = field(default_factory=CausalPeaksConfig)
+    provisional_method: Literal["same", "causal"] = "same"
+    causal: CausalThresholdConfig = field(default_factory=CausalThresholdConfig)
     causal_provisional: CausalPeaksConfig = field(default_factory=CausalPeaksConfig)
 
 

@@ -9,7 +9,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from livelaban.errors import ConfigError, InvariantError
-from livelaban.segment.peaks import CausalPicker, causal_peaks
+from livelaban.segment.peaks import (
+    CausalPicker,
+    ThresholdPicker,
+    causal_peaks,
+    dynamic_threshold,
+    threshold_peaks,
+)
 
 SEEDED = settings(max_examples=150, derandomize=True, deadline=None)
 
@@ -108,3 +114,33 @@ def test_stream_contract():
         CausalPicker(fall=0)
     with pytest.raises(ConfigError, match=r"locate must be one of \('max', 'centroid'\), got 'mid'"):
         CausalPicker(locate="mid")
+
+
+@SEEDED
+@given(hist=any_hist, window=st.sampled_from([2, 5, 30, 100]), min_peak=st.sampled_from([0.0, 4.0, 12.0]),
+       locate=st.sampled_from(["max", "centroid"]))
+def test_past_only_threshold_online_equals_offline_with_no_lag(hist, window, min_peak, locate):
+    """The paper's dual threshold on a past-only moving average (the fast final picker): lag 0, each
+    boundary decided by the bin that closes its excursion, online equal to offline."""
+    picker = ThresholdPicker(window=window, min_peak=min_peak, locate=locate, centred=False)
+    assert picker.lag == 0
+    offline = threshold_peaks(hist, window=window, min_peak=min_peak, locate=locate, centred=False)
+    online = _online(picker, hist)
+    assert [(f, h) for f, h, _ in online] == offline
+    mean = dynamic_threshold(hist, window=window, centred=False)
+    for f, h, at in online:  # decided by the first bin below the lower threshold after the peak (or the end)
+        if at < len(hist):
+            assert hist[at] < mean[at] - min_peak / 2 and at > f - (window // 2 if locate == "centroid" else 0)
+        if locate == "max":
+            assert all(hist[q] >= mean[q] - min_peak / 2 for q in range(f, min(at, len(hist))))
+    if len(hist):
+        assert mean[-1] == pytest.approx(hist[-window:].mean())
+
+
+def test_past_only_threshold_by_hand():
+    hist = np.array([0.0, 0, 0, 6, 8, 3, 0, 0, 0, 0])
+    # window 4, min_peak 2: bin 3 (6) > mean(0, 0, 0, 6) + 1 = 2.5 opens; bin 5 (3) vs mean(0, 6, 8, 3) − 1 = 3.25
+    # closes: the boundary is bin 4 (8), decided at bin 5, one bin after the peak (the centred picker: 3 + 2)
+    assert threshold_peaks(hist, window=4, min_peak=2.0, centred=False) == [(4, 8.0)]
+    picker = ThresholdPicker(window=4, min_peak=2.0, centred=False)
+    assert [(b, at) for at, v in enumerate(hist) for b in picker.process(at, v)] == [((4, 8.0), 5)]

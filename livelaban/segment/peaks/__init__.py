@@ -76,11 +76,11 @@ def make_picker(method: str, *, window: int = 100, min_peak: float = 20.0, prune
 
 def offline_peaks(hist: np.ndarray, cfg) -> list[Peak]:
     """The offline reference of the final picker a `PeaksConfig` makes, on a whole histogram."""
-    return make_pickers(cfg)[0].peaks_in(np.asarray(hist, dtype=np.float64))
+    return make_pickers(cfg)[0].peaks_in(np.asarray(hist, dtype=np.float64))  # type: ignore[attr-defined]
 
 
 def causal_picker(cfg) -> CausalPicker:
-    """The fast picker a `CausalPeaksConfig` describes."""
+    """The fast provisional picker a `CausalPeaksConfig` describes."""
     return CausalPicker(window=cfg.window, min_peak=cfg.min_peak, pre=cfg.pre, fall=cfg.fall,
                         min_gap=cfg.min_gap, locate=cfg.locate, drop=cfg.drop, shift=cfg.shift)
 
@@ -88,19 +88,28 @@ def causal_picker(cfg) -> CausalPicker:
 def make_pickers(cfg) -> tuple[Picker, Picker | None]:
     """The final picker and, when ``cfg.provisional``, the provisional one, from a `PeaksConfig`.
 
-    ``method: causal``: the fast pickers, `peaks.causal` on every vote and `peaks.causal_provisional` on the
-    end votes. The paper's methods: the provisional picker is the final one run on the end-vote histogram
-    (see the module docstring), its `min_peak` and `prune` scaled by ``cfg.provisional_scale``; `locate`
-    and `min_gap` are the final picker's.
+    Final: ``method: causal`` is the paper's dual threshold on a past-only average (`peaks.causal`, lag 0);
+    "threshold" and "extrema" are the paper's pickers, located by `locate`, `min_gap` apart.
+    Provisional, on the end votes: ``provisional_method: causal`` is `CausalPicker` (`peaks.causal_provisional`,
+    lag `fall`); "same" is the final picker's method with the paper's settings, `min_peak` and `prune`
+    scaled by ``cfg.provisional_scale`` (see the module docstring; for ``method: causal``, the past-only
+    threshold with `peaks.causal` scaled likewise).
     """
     check_choice("peaks.method", cfg.method, METHODS)
+    check_choice("peaks.provisional_method", cfg.provisional_method, ("same", "causal"))
+    scale = check_number("peaks.provisional_scale", cfg.provisional_scale, low=0.0, strict=True)
+    fast = cfg.causal
+    final: Picker
     if cfg.method == "causal":
-        final: Picker = causal_picker(cfg.causal)
-        return final, causal_picker(cfg.causal_provisional) if cfg.provisional else None
-    kw = {"window": cfg.window, "locate": cfg.locate, "min_gap": cfg.min_gap}
-    final = make_picker(cfg.method, min_peak=cfg.min_peak, prune=cfg.prune, **kw)
+        final = ThresholdPicker(window=fast.window, min_peak=fast.min_peak, locate=fast.locate, centred=False)
+    else:
+        kw = {"window": cfg.window, "locate": cfg.locate, "min_gap": cfg.min_gap}
+        final = make_picker(cfg.method, min_peak=cfg.min_peak, prune=cfg.prune, **kw)
     if not cfg.provisional:
         return final, None
-    scale = check_number("peaks.provisional_scale", cfg.provisional_scale, low=0.0, strict=True)
-    prov = make_picker(cfg.method, min_peak=cfg.min_peak * scale, prune=cfg.prune * scale, **kw)
-    return final, prov
+    if cfg.provisional_method == "causal":
+        return final, causal_picker(cfg.causal_provisional)
+    if cfg.method == "causal":
+        return final, ThresholdPicker(window=fast.window, min_peak=fast.min_peak * scale, locate=fast.locate,
+                                      centred=False)
+    return final, make_picker(cfg.method, min_peak=cfg.min_peak * scale, prune=cfg.prune * scale, **kw)

@@ -32,6 +32,11 @@ class ThresholdPicker(Stream):
     Lag: bin f's threshold needs bins up to f + h, so bin f is judged when bin f + h arrives; ``lag = h``.
     A boundary at bin p closed by the fall at bin F > p is decided at bin F + h: (F − p) + lag bins late.
 
+    ``centred=False`` (the fast final picker, `peaks.method: causal`): the dynamic threshold of bin f is the
+    mean of the last `window` bins up to f (past bins only, fewer at the start), so bin f is judged when it
+    arrives, ``lag = 0``, and a boundary is decided by the fall that closes its excursion, (F − p) bins late.
+    The rule is otherwise the paper's.
+
     Examples:
         >>> picker = ThresholdPicker(window=4, min_peak=2.0)
         >>> hist = [0, 0, 1, 6, 2, 0, 0, 0]
@@ -41,18 +46,22 @@ class ThresholdPicker(Stream):
         [(3, 6.0)]
     """
 
-    def __init__(self, *, window: int = 100, min_peak: float = 20.0, locate: str = "max") -> None:
+    def __init__(self, *, window: int = 100, min_peak: float = 20.0, locate: str = "max",
+                 centred: bool = True) -> None:
         self.window = check_int("window", window, low=2, unit="bins")
+        self.centred = bool(centred)
         self.min_peak = check_number("min_peak", min_peak, low=0.0, strict=False)
         self.locate = check_locate(locate)
         self.half = window // 2
-        self.lag = self.half
+        # the threshold of bin f: the mean of bins f − behind .. f + ahead (those that exist)
+        self.behind, self.ahead = (self.half, self.half) if self.centred else (window - 1, 0)
+        self.lag = self.ahead
         self.reset()
 
     def reset(self) -> None:
         """Forget the stream."""
         self._start()
-        self._size = 2 * self.half + 1
+        self._size = self.behind + self.ahead + 1
         self._buf = np.zeros(self._size)  # ring of the last 2h + 1 bins, slot = (bin − first) % size
         self._next = 0  # next bin (counted from the stream's first) to judge
         self._open = False  # inside an excursion (rose above upper, not yet below lower)
@@ -107,10 +116,10 @@ class ThresholdPicker(Stream):
         value = self._take(frame, value)
         i = self._n - 1
         self._buf[i % self._size] = value
-        j = i - self.half  # the bin whose window is now complete
+        j = i - self.ahead  # the bin whose window is now complete
         out: list[Peak] = []
         if j >= 0:
-            out = self._judge(j, max(0, j - self.half), i)
+            out = self._judge(j, max(0, j - self.behind), i)
             self._next = j + 1
         return out
 
@@ -130,7 +139,7 @@ class ThresholdPicker(Stream):
         out: list[Peak] = []
         last = self._n - 1
         for j in range(self._next, self._n):
-            out += self._judge(j, max(0, j - self.half), last)
+            out += self._judge(j, max(0, j - self.behind), last)
         self._next = self._n
         if self._open:
             out.append(self._report())
@@ -139,26 +148,28 @@ class ThresholdPicker(Stream):
 
     def peaks_in(self, values: np.ndarray, first_frame: int = 0) -> list[Peak]:
         """The offline picker on a window of bins (its edges taken as the stream's ends); state untouched."""
-        peaks = threshold_peaks(values, window=self.window, min_peak=self.min_peak, locate=self.locate)
+        peaks = threshold_peaks(values, window=self.window, min_peak=self.min_peak, locate=self.locate,
+                                centred=self.centred)
         return [(f + first_frame, v) for f, v in peaks]
 
 
-def dynamic_threshold(hist: np.ndarray, *, window: int = 100) -> np.ndarray:
-    """Per bin f, the mean of the bins f − window//2 .. f + window//2 that exist (the dynamic threshold)."""
+def dynamic_threshold(hist: np.ndarray, *, window: int = 100, centred: bool = True) -> np.ndarray:
+    """Per bin f, the mean of the bins f − window//2 .. f + window//2 that exist (the dynamic threshold);
+    with ``centred=False``, of the bins f − window + 1 .. f."""
     h = np.asarray(hist, dtype=np.float64)
-    half = window // 2
+    behind, ahead = (window // 2, window // 2) if centred else (window - 1, 0)
     n = h.size
-    return np.array([_window_mean(h[max(0, f - half) : min(n, f + half + 1)].tolist()) for f in range(n)])
+    return np.array([_window_mean(h[max(0, f - behind) : min(n, f + ahead + 1)].tolist()) for f in range(n)])
 
 
 def threshold_peaks(hist: np.ndarray, *, window: int = 100, min_peak: float = 20.0,
-                    locate: str = "max") -> list[Peak]:
+                    locate: str = "max", centred: bool = True) -> list[Peak]:
     """Offline dual dynamic threshold on a whole histogram: boundaries as (frame, height)."""
-    ThresholdPicker(window=window, min_peak=min_peak, locate=locate)  # checks the parameters
+    ThresholdPicker(window=window, min_peak=min_peak, locate=locate, centred=centred)  # checks the parameters
     h = np.asarray(hist, dtype=np.float64)
     if h.ndim != 1 or not np.isfinite(h).all():
         raise BadFrame(f"histogram must be 1-D and finite, got shape {h.shape}")
-    mean = dynamic_threshold(h, window=window)
+    mean = dynamic_threshold(h, window=window, centred=centred)
     upper, lower = mean + min_peak / 2, mean - min_peak / 2
     half = window // 2
 
