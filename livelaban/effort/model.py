@@ -84,6 +84,7 @@ class EffortModel:
             raise ModelError(f"threads must be an int >= 1, got {threads!r}")
         self.threads = threads
         self.source = source
+        self._data = data  # kept for pickling: a session cannot be pickled, its bytes can
         try:
             self._sess = _session(data, threads)
         except Exception as exc:  # onnxruntime raises its own types for a corrupt file
@@ -94,6 +95,10 @@ class EffortModel:
             raise ModelError(f"{self.source}: format {self.format!r} is not one of {list(FORMATS)} (retrain: livelaban train)")
         self._check_io()
         self._check_features()
+
+    def __reduce__(self):
+        """Pickled as its ONNX bytes (process pools, Ray's object store, stage snapshots); a new session on load."""
+        return (_from_pickle, (self._data, self.threads, self.source))
 
     @classmethod
     def load(cls, path: str | Path | None = None, *, threads: int = 1) -> EffortModel:
@@ -183,7 +188,7 @@ class EffortModel:
                 f"{self.source}: inputs {got_in}, outputs {got_out}; expected X [M, {n_feat}] -> {first} {row} and "
                 f"{second} [B, {n_var}, K] -> S [B, {g}, 3] ({self.format})"
             )
-        self.n_prepared = int(k)
+        self.n_prepared = int(k)  # type: ignore[arg-type]  # k is an int >= 1 when ok
         self.n_hidden = self.n_prepared if self.per_variant else None
         self._first, self._second = first, second
         self._no_x = np.zeros((0, n_feat), np.float32)  # the unused input of each half: zero rows, no work
@@ -266,8 +271,35 @@ class EffortModel:
             return self._sess.run(["S"], {"X": np.ascontiguousarray(g)})[0]
         return self._sess.run(["S"], {self._second: np.ascontiguousarray(g), "X": self._no_x})[0]
 
+    @property
+    def held_out_accuracy(self) -> float | None:
+        """The balanced accuracy on held-out performers' segments (variant nets) that training recorded."""
+        acc = self.meta.get("accuracy")
+        if isinstance(acc, str):  # written as the repr of a dict
+            import ast
+
+            try:
+                acc = ast.literal_eval(acc)
+            except (ValueError, SyntaxError):
+                return None
+        value = acc.get("variant_test") if isinstance(acc, dict) else None
+        return float(value) if isinstance(value, (int, float)) else None
+
+    def describe(self) -> str:
+        """One line for logs: which file, how good, and whether it is a quick (toy) model."""
+        acc = self.held_out_accuracy
+        line = f"{self.source}, held-out accuracy {acc:.3f}" if acc is not None else f"{self.source}, accuracy unknown"
+        line += f", seed {self.meta.get('seed')!r}"
+        if self.meta.get("quick"):
+            line += " - a QUICK model (livelaban train --quick): for trying training, not for segmenting"
+        return line
+
     def __repr__(self) -> str:
         return (
             f"EffortModel({self.source}, {len(self.feature_names)} features, {self.n_variants} variants, "
             f"{self.meta.get('layout', 'format 1')} layout, {self.rate_hz:g} Hz, seed {self.meta.get('seed')!r})"
         )
+
+
+def _from_pickle(data: bytes, threads: int, source: str) -> EffortModel:
+    return EffortModel(data, threads=threads, source=source)

@@ -127,6 +127,16 @@ class IncrementalScorer:
         self.n_rated = 0
         self.n_skipped = 0
 
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_flat"] = None  # a view of _cache: pickled, it would come back as a stale copy
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self._cache is not None:
+            self._flat = self._cache.reshape(-1, self._cache.shape[-1])
+
     def process(self, item: tuple[int, np.ndarray], /) -> list[ScoredFrame]:
         """The stage: `[self.score(end, rows)]` for the feature stream's ``(end, rows)``."""
         return [self.score(*item)]
@@ -165,6 +175,7 @@ class IncrementalScorer:
         self.n_skipped += n_skip
         if not ok.any():
             return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), [], n_skip)
+        assert self._flat is not None  # allocated with the cache on the first frame
         X = np.take(self._flat, idx[ok], axis=0)  # [B, N, K] prepared rows (or [B, N, F] feature rows)
         rated = self.model.rate_prepared(X) if self.prepares else self.model.rate(X)
         ratings = np.asarray(rated, dtype=np.float32) / np.float32(len(self.shifts))
