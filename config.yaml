@@ -55,7 +55,9 @@ scorer:
   start_weight: 1.0
 
 peaks:
-  # threshold: the paper's pair of dynamic thresholds; extrema: pruned local maxima/minima.
+  # threshold: the paper's pair of dynamic thresholds; extrema: pruned local maxima/minima (both as in
+  # the paper, for reproduction); causal: the fast final picker, the paper's pair of thresholds on a
+  # past-only moving average (peaks.causal), decided by the fall that ends a peak, no look-ahead.
   method: threshold
   # Bins in the moving average that makes the dynamic threshold (paper: 100).
   window: 100
@@ -75,6 +77,29 @@ peaks:
   # frames of lag. confidence, start_weight, min_peak, prune, provisional_scale, locate and min_gap: chosen
   # by `python bench/tune_segmenter.py` (seeds 1-4, not the demo).
   min_gap: 30
+  # The provisional picker: causal (the fast one, peaks.causal_provisional: decided `fall` bins after its
+  # peak, within half a second) or same (the final picker's method on the end votes, scaled by
+  # provisional_scale, about 3 s late).
+  provisional_method: causal
+  # The fast final picker (method: causal): window (past bins in the average), min_peak, locate as above.
+  causal:
+    window: 70
+    min_peak: 4.0
+    locate: centroid
+  # The fast provisional picker on the end votes: a bin higher than the `pre` bins before it and the
+  # `fall` bins after it, the last of those at least `drop` lower, more than min_peak / 2 above the mean
+  # of the last `window` bins, at least min_gap after the last one (the first stays); reported `shift`
+  # frames later (the end votes peak before the boundary). causal and causal_provisional: chosen by
+  # `python bench/tune_segmenter.py --only causal` (seeds 1-4, not the demo).
+  causal_provisional:
+    window: 100
+    min_peak: 0.0
+    pre: 5
+    fall: 1
+    min_gap: 15
+    locate: max
+    drop: 0.0
+    shift: 6
 
 osc:
   # Where events go: udp://host:port or tcp://host:port, one or more.

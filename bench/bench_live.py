@@ -3,8 +3,9 @@
 Prints, side by side in one run:
 - per model frame (30 Hz): p50, p99 and max of the whole chain (map + resample + normalise + features +
   rating + histogram + pickers), and of its stages measured separately;
-- the pickers alone, per histogram bin, for each `peaks.method` (final and provisional picker together, on
-  the session's final histogram), the paper's and the fast ones in one run;
+- the pickers alone, per histogram bin, for pairs of `peaks.method` + `peaks.provisional_method` (final and
+  provisional picker together, both fed the session's final histogram), the paper's and the fast ones in
+  one run ("threshold + same" is the default before issue 14, "threshold + causal" after it);
 - the offline real-time factor (session seconds per second of processing, as `livelaban segment` runs);
 - how many performers fit in real time on one core (33.3 ms / mean, and / p99).
 
@@ -101,12 +102,15 @@ def main(argv: list[str] | None = None) -> int:
         t_rest.append((time.perf_counter() - t0) * 1e3)
 
     # 3. The pickers alone, bin by bin, on the final histogram of that run: each method's pair.
-    from livelaban.segment.peaks import METHODS, make_pickers
+    from livelaban.segment.peaks import make_pickers
 
     hist = np.asarray(seg.trace).tolist()
     t_pick: dict[str, np.ndarray] = {}
-    for method in METHODS:
-        final, prov = make_pickers(replace_in(cfg, "peaks.method", method).peaks)
+    pairs = [("threshold", "same"), ("threshold", "causal"), ("extrema", "same"), ("causal", "causal")]
+    for method, prov_method in pairs:  # (final, provisional): before issue 14's default, after it, ...
+        pc = replace_in(replace_in(cfg, "peaks.method", method), "peaks.provisional_method", prov_method)
+        final, prov = make_pickers(pc.peaks)
+        method = f"{method} + {prov_method}"
         us = []
         for f, v in enumerate(hist):
             t0 = time.perf_counter()
@@ -124,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  segmenter          {_pct(np.asarray(t_rest))}")
     print(f"\npickers alone, per bin (final + provisional, {len(hist)} bins; chain above: {cfg.peaks.method})")
     for method, us in t_pick.items():
-        print(f"  {method:<10} p50 {np.percentile(us, 50):6.1f}  p99 {np.percentile(us, 99):6.1f}  "
+        print(f"  {method:<20} p50 {np.percentile(us, 50):6.1f}  p99 {np.percentile(us, 99):6.1f}  "
               f"mean {us.mean():6.1f} us")
     print(f"\noffline: {duration_s:.1f} s of session in {total_s:.2f} s = {duration_s / total_s:.1f}x real time")
     print(f"performers per core in real time: {budget_ms / ms.mean():.1f} (by mean), "

@@ -62,9 +62,9 @@ class ScorerConfig:
 class CausalThresholdConfig:
     """The fast final picker (`peaks.method: causal`): the paper's dual threshold on a past-only average."""
 
-    window: int = 100
-    min_peak: float = 2.0
-    locate: Literal["max", "centroid"] = "max"
+    window: int = 70
+    min_peak: float = 4.0
+    locate: Literal["max", "centroid"] = "centroid"
 
 
 @dataclass(frozen=True)
@@ -72,13 +72,13 @@ class CausalPeaksConfig:
     """The fast provisional picker (`peaks.provisional_method: causal`; `livelaban.segment.peaks.causal`)."""
 
     window: int = 100
-    min_peak: float = 2.0
+    min_peak: float = 0.0
     pre: int = 5
-    fall: int = 2
-    min_gap: int = 30
+    fall: int = 1
+    min_gap: int = 15
     locate: Literal["max", "centroid"] = "max"
     drop: float = 0.0
-    shift: int = 0
+    shift: int = 6
 
 
 @dataclass(frozen=True)
@@ -91,7 +91,7 @@ class PeaksConfig:
     provisional_scale: float = 0.5
     locate: Literal["max", "centroid"] = "centroid"
     min_gap: int = 30
-    provisional_method: Literal["same", "causal"] = "same"
+    provisional_method: Literal["same", "causal"] = "causal"
     causal: CausalThresholdConfig = field(default_factory=CausalThresholdConfig)
     causal_provisional: CausalPeaksConfig = field(default_factory=CausalPeaksConfig)
 

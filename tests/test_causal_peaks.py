@@ -110,7 +110,7 @@ def test_stream_contract():
     picker.flush()
     with pytest.raises(InvariantError, match="flushed"):
         picker.process(44, 0.0)
-    with pytest.raises(ConfigError, match=r"fall must be an int >= 1 bins, got 0"):
+    with pytest.raises(ConfigError, match=r"fall must be an int >= 1, got 0"):
         CausalPicker(fall=0)
     with pytest.raises(ConfigError, match=r"locate must be one of \('max', 'centroid'\), got 'mid'"):
         CausalPicker(locate="mid")

@@ -150,9 +150,9 @@ def test_offline_checks_and_bad_params():
     assert histogram_offline([(1, 0.25), (1, 0.5), (3, 1)], 4).tolist() == [0, 0.75, 0, 1]
     with pytest.raises(VoteError, match=r"vote for bin 4: outside 0 .. 3"):
         histogram_offline([(4, 1.0)], 4)
-    with pytest.raises(ConfigError, match=r"capacity must be an int > final_lag \(105\), got 100"):
+    with pytest.raises(ConfigError, match=r"capacity must be an int >= 106, got 100"):
         BoundaryHistogram(capacity=100)
-    with pytest.raises(ConfigError, match=r"final_lag must be an int >= 0 frames, got -1"):
+    with pytest.raises(ConfigError, match=r"final_lag must be an int >= 0, got -1"):
         BoundaryHistogram(final_lag=-1)
 
 

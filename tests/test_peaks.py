@@ -248,11 +248,11 @@ def test_bad_input_and_parameters():
         picker.process(6, math.nan)
     with pytest.raises(BadFrame, match=r"must be 1-D and finite"):
         extrema_peaks(np.array([1.0, np.inf]))
-    with pytest.raises(ConfigError, match=r"window must be an int >= 2 bins, got 1"):
+    with pytest.raises(ConfigError, match=r"window must be an int >= 2, got 1"):
         ThresholdPicker(window=1)
-    with pytest.raises(ConfigError, match=r"min_peak must be a finite number >= 0.0, got -1"):
+    with pytest.raises(ConfigError, match=r"min_peak must be a finite number >= 0, got -1"):
         ThresholdPicker(min_peak=-1)
-    with pytest.raises(ConfigError, match=r"prune must be a finite number > 0.0, got 0"):
+    with pytest.raises(ConfigError, match=r"prune must be a finite number > 0, got 0"):
         ExtremaPicker(prune=0)
     with pytest.raises(ConfigError, match=r"peaks.method must be one of \('threshold', 'extrema'\), got 'x'"):
         make_picker("x")
@@ -316,7 +316,8 @@ def test_pickers_from_config():
     from livelaban.config import config_from_dict
     from livelaban.segment.peaks import make_pickers
 
-    final, prov = make_pickers(config_from_dict({"peaks": {"min_peak": 20.0, "min_gap": 0}}).peaks)
+    same = {"provisional_method": "same"}  # the paper's way: the final picker's method on the end votes
+    final, prov = make_pickers(config_from_dict({"peaks": {"min_peak": 20.0, "min_gap": 0, **same}}).peaks)
     assert isinstance(final, ThresholdPicker) and (final.window, final.min_peak, final.lag) == (100, 20.0, 50)
     assert isinstance(prov, ThresholdPicker) and prov.min_peak == 10.0  # provisional_scale 0.5
     assert final.locate == prov.locate == "centroid"  # the default
@@ -325,8 +326,15 @@ def test_pickers_from_config():
     cfg = config_from_dict({"peaks": {"method": "extrema", "prune": 30.0, "provisional": False, "min_gap": 0}}).peaks
     final, prov = make_pickers(cfg)
     assert isinstance(final, ExtremaPicker) and final.prune == 30.0 and prov is None
-    with pytest.raises(ConfigError, match=r"peaks.provisional_scale must be a finite number > 0.0, got 0.0"):
+    with pytest.raises(ConfigError, match=r"peaks.provisional_scale must be a finite number > 0, got 0.0"):
         make_pickers(config_from_dict({"peaks": {"provisional_scale": 0.0}}).peaks)
+    # the default: the paper's threshold picker final, the fast one provisional (decided 1 bin after its peak)
+    final, prov = make_pickers(config_from_dict({}).peaks)
+    from livelaban.segment.peaks import CausalPicker
+
+    assert isinstance(prov, CausalPicker) and (prov.lag, prov.shift) == (1, 6) and final.lag == 50 + 29
+    final, prov = make_pickers(config_from_dict({"peaks": {"method": "causal"}}).peaks)
+    assert isinstance(final, ThresholdPicker) and not final.centred and final.lag == 0 and final.window == 70
 
 
 def test_pruned_extrema_alternate_and_differ_by_prune(paper_hist):
@@ -488,7 +496,7 @@ def test_offline_peaks_follows_the_config():
     from livelaban.segment.peaks import SpacedPicker, make_pickers, offline_peaks
 
     cfg = config_from_dict({"peaks": {"method": "extrema", "prune": 10.0, "locate": "centroid",
-                                      "min_gap": 20}}).peaks
+                                      "min_gap": 20, "provisional_method": "same"}}).peaks
     final, prov = make_pickers(cfg)
     assert isinstance(final, SpacedPicker) and isinstance(prov, SpacedPicker)
     assert (final.picker.prune, prov.picker.prune, final.picker.reach, final.lag) == (10.0, 5.0, 50, 20)

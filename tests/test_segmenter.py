@@ -192,7 +192,7 @@ def test_start_weight_online_equals_offline(model):
     assert hist.sum() == 0.625 * full.sum() > 0  # (0.25 + 1) / 2 of the paper's weight
     finals = [(e.frame, e.strength) for e in events if isinstance(e, Boundary) and e.status == "final"]
     assert finals == picker.peaks_in(hist) and len(finals) >= 3
-    with pytest.raises(ConfigError, match=r"start_weight must be a finite number >= 0.0, got -1"):
+    with pytest.raises(ConfigError, match=r"start_weight must be a finite number >= 0, got -1"):
         Segmenter(features=feats, scorer=scorer, picker=picker, start_weight=-1)
 
 

@@ -19,7 +19,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from livelaban.errors import InvariantError
-from livelaban.segment.checks import check_int, require
+from livelaban.params import check_int
 
 _SCALE = float(2**24)  # fixed-point ticks per vote unit
 
@@ -52,9 +52,8 @@ class BoundaryHistogram:
     """
 
     def __init__(self, *, capacity: int = 512, final_lag: int = 105) -> None:
-        check_int("final_lag", final_lag, low=0, unit="frames")
-        ok = not isinstance(capacity, bool) and isinstance(capacity, int) and capacity > final_lag
-        require(ok, "capacity", f"an int > final_lag ({final_lag})", capacity)
+        check_int("final_lag", final_lag, low=0)
+        check_int("capacity", capacity, low=final_lag + 1)
         self.capacity, self.final_lag = capacity, final_lag
         self.reset()
 

@@ -23,8 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from livelaban.errors import InvariantError
-from livelaban.segment.checks import check_choice, check_int, check_number, require
+from livelaban.errors import ConfigError, InvariantError
 
 VOTES = ("hard", "soft")
 
@@ -88,12 +87,16 @@ class IncrementalScorer:
                  confidence: float = 0.5) -> None:
         shifts = np.asarray(model.shifts, dtype=np.int64)
         if shifts.ndim != 2 or shifts.shape[1] != 2 or len(shifts) == 0:
-            require(False, "model.shifts", "[N, 2]", shifts.shape)
+            raise ConfigError(f"model.shifts must be [N, 2], got shape {shifts.shape}")
         m = int(np.abs(shifts).max())
-        check_int("min_len", min_len, low=2 * m + 1, unit=f"frames (too short for boundary shifts of ±{m})")
-        check_int("max_len", max_len, low=min_len, unit="frames (min_len)")
-        check_choice("vote", vote, VOTES)
-        require(0.0 <= check_number("confidence", confidence, low=0.0) <= 1.0, "confidence", "in [0, 1]", confidence)
+        if not 1 <= min_len <= max_len:
+            raise ConfigError(f"need 1 <= min_len <= max_len, got {min_len!r}, {max_len!r}")
+        if min_len - 2 * m < 1:
+            raise ConfigError(f"min_len {min_len} too short for boundary shifts of ±{m} frames")
+        if vote not in VOTES:
+            raise ConfigError(f"vote must be one of {VOTES}, got {vote!r}")
+        if not 0.0 <= confidence <= 1.0:
+            raise ConfigError(f"confidence must be in [0, 1], got {confidence!r}")
         self.model, self.shifts, self.max_shift = model, shifts, m
         self.prepares = _prepares(model)
         self.per_variant = self.prepares and bool(getattr(model, "per_variant", False))

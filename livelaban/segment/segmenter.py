@@ -24,7 +24,7 @@ import numpy as np
 
 from livelaban.errors import InvariantError
 from livelaban.output.events import Boundary, Event, Segment
-from livelaban.segment.checks import check_int, check_number
+from livelaban.params import check_int, check_number
 from livelaban.segment.histogram import BoundaryHistogram
 from livelaban.segment.scorer import IncrementalScorer
 from livelaban.stage import Picker, Stage
@@ -54,9 +54,9 @@ class Segmenter:
                  rate_hz: float = 30.0, time_origin_s: float = 0.0, match_tol: int = 10,
                  performer: str = "0", effort_horizon: int = 2048, keep_trace: bool = False,
                  start_weight: float = 1.0) -> None:
-        check_number("rate_hz", rate_hz, low=0.0, strict=True)
+        check_number("rate_hz", rate_hz, low=0.0, strict_low=True)
         self.start_weight = check_number("start_weight", start_weight, low=0.0)
-        check_int("match_tol", match_tol, low=0, unit="frames")
+        check_int("match_tol", match_tol, low=0)
         self.features, self.scorer = features, scorer
         self.picker, self.provisional_picker = picker, provisional_picker
         self.rate_hz, self.time_origin_s = float(rate_hz), float(time_origin_s)
@@ -149,7 +149,9 @@ class Segmenter:
         return events
 
     def _provisional(self, first: int, values: np.ndarray, decided_at: int) -> list:
-        peaks = [p for i, v in enumerate(values) for p in self.provisional_picker.process(first + i, float(v))]
+        picker = self.provisional_picker
+        assert picker is not None  # called only with a provisional picker
+        peaks = [p for i, v in enumerate(values) for p in picker.process(first + i, float(v))]
         return self._provisional_peaks(peaks, decided_at)
 
     def _provisional_peaks(self, peaks: list, decided_at: int) -> list:
@@ -198,5 +200,6 @@ class Segmenter:
                 inside = starts >= start
                 total += diff[inside].sum(axis=0)
                 count += int(inside.sum())
-        effort = tuple(float(x) for x in (total / count if count else np.full(4, np.nan)))
+        space, time_, weight, flow = (float(x) for x in (total / count if count else np.full(4, np.nan)))
+        effort = (space, time_, weight, flow)
         return Segment(start, end, self._time(start), self._time(end), effort, decided_at, self.performer)

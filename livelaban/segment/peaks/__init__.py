@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from livelaban.segment.checks import check_choice, check_int, check_number
+from livelaban.params import check_choice, check_int, check_number
 from livelaban.segment.peaks._base import LOCATES, Peak
 from livelaban.segment.peaks.causal import CausalPicker, causal_peaks
 from livelaban.segment.peaks.extrema import (
@@ -97,7 +97,7 @@ def make_pickers(cfg) -> tuple[Picker, Picker | None]:
     """
     check_choice("peaks.method", cfg.method, METHODS)
     check_choice("peaks.provisional_method", cfg.provisional_method, ("same", "causal"))
-    scale = check_number("peaks.provisional_scale", cfg.provisional_scale, low=0.0, strict=True)
+    scale = check_number("peaks.provisional_scale", cfg.provisional_scale, low=0.0, strict_low=True)
     fast = cfg.causal
     final: Picker
     if cfg.method == "causal":

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from livelaban.errors import BadFrame, InvariantError
-from livelaban.segment.checks import check_choice
+from livelaban.params import check_choice
 from livelaban.stage import Peak
 
 LOCATES = ("max", "centroid")

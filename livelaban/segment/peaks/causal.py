@@ -28,7 +28,7 @@ import math
 import numpy as np
 
 from livelaban.errors import BadFrame
-from livelaban.segment.checks import check_int, check_number, require
+from livelaban.params import check_int, check_number
 from livelaban.segment.peaks._base import Peak, Stream, centre, check_locate
 
 Decision = tuple[int, float, int]
@@ -49,15 +49,14 @@ class CausalPicker(Stream):
 
     def __init__(self, *, window: int = 100, min_peak: float = 2.0, pre: int = 5, fall: int = 2,
                  min_gap: int = 30, locate: str = "max", drop: float = 0.0, shift: int = 0) -> None:
-        self.window = check_int("window", window, low=1, unit="bins")
+        self.window = check_int("window", window, low=1)
         self.min_peak = check_number("min_peak", min_peak, low=0.0)
-        self.pre = check_int("pre", pre, low=0, unit="bins")
-        self.fall = check_int("fall", fall, low=1, unit="bins")
-        self.min_gap = check_int("min_gap", min_gap, low=0, unit="bins")
+        self.pre = check_int("pre", pre, low=0)
+        self.fall = check_int("fall", fall, low=1)
+        self.min_gap = check_int("min_gap", min_gap, low=0)
         self.locate = check_locate(locate)
         self.drop = check_number("drop", drop, low=0.0)
-        require(not isinstance(shift, bool) and isinstance(shift, int), "shift", "an int (frames)", shift)
-        self.shift = shift
+        self.shift = check_int("shift", shift)
         self.lag = self.fall
         self._size = max(self.window, self.pre, self.fall) + self.fall + 1
         self.reset()

@@ -8,7 +8,7 @@ from collections import deque
 import numpy as np
 
 from livelaban.errors import BadFrame
-from livelaban.segment.checks import check_int, check_number
+from livelaban.params import check_int, check_number
 from livelaban.segment.peaks._base import Peak, Stream, centre, check_locate
 
 
@@ -40,7 +40,7 @@ class ExtremaPicker(Stream):
     """
 
     def __init__(self, *, prune: float = 20.0, locate: str = "max", reach: int = 50) -> None:
-        self.prune = check_number("prune", prune, low=0.0, strict=True)
+        self.prune = check_number("prune", prune, low=0.0, strict_low=True)
         self.locate = check_locate(locate)
         self.reach = check_int("reach", reach, low=1)
         self.lag = 1
@@ -168,7 +168,7 @@ def pruned_extrema(hist: np.ndarray, *, prune: float = 20.0) -> list[tuple[int, 
     minimum pending at the end is listed when it fell `prune` below the last maximum). The points the
     paper's Fig. 7(a) joins with lines.
     """
-    prune = check_number("prune", prune, low=0.0, strict=True)
+    prune = check_number("prune", prune, low=0.0, strict_low=True)
     h = np.asarray(hist, dtype=np.float64)
     if h.ndim != 1 or not np.isfinite(h).all():
         raise BadFrame(f"histogram must be 1-D and finite, got shape {h.shape}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from livelaban.segment.checks import check_int
+from livelaban.params import check_int
 from livelaban.stage import Peak, Picker
 
 

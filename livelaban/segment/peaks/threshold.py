@@ -8,7 +8,7 @@ from collections import deque
 import numpy as np
 
 from livelaban.errors import BadFrame
-from livelaban.segment.checks import check_int, check_number
+from livelaban.params import check_int, check_number
 from livelaban.segment.peaks._base import Peak, Stream, centre, check_locate
 
 
@@ -48,9 +48,9 @@ class ThresholdPicker(Stream):
 
     def __init__(self, *, window: int = 100, min_peak: float = 20.0, locate: str = "max",
                  centred: bool = True) -> None:
-        self.window = check_int("window", window, low=2, unit="bins")
+        self.window = check_int("window", window, low=2)
         self.centred = bool(centred)
-        self.min_peak = check_number("min_peak", min_peak, low=0.0, strict=False)
+        self.min_peak = check_number("min_peak", min_peak, low=0.0)
         self.locate = check_locate(locate)
         self.half = window // 2
         # the threshold of bin f: the mean of bins f − behind .. f + ahead (those that exist)
