@@ -29,7 +29,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 RATE = 30.0
-METHODS = ("threshold", "extrema", "causal")  # the paper's two pickers, then the fast ones
+# (label, peaks.method, peaks.provisional_method): the paper's two pickers as before issue 14 (provisional:
+# the same picker on the end votes), the default (the paper's final threshold picker, the fast provisional
+# one), and the fast final picker with the fast provisional one
+PICKERS = (("threshold", "threshold", "same"), ("extrema", "extrema", "same"),
+           ("threshold + fast provisional (default)", "threshold", "causal"), ("causal (fast)", "causal", "causal"))
 
 
 def merge_close(frames, within: float) -> list[int]:
@@ -180,16 +184,21 @@ def main(argv: list[str] | None = None) -> int:
                "Latency is the decision frame minus the boundary's frame as the event states it (p50 / p95); "
                "'final after truth' is the decision frame minus the true boundary it matched (±0.5 s), p50. "
                f"The causal pickers: final {asdict(base.peaks.causal)}, provisional "
-               f"{asdict(base.peaks.causal_provisional)}.", "",
+               f"{asdict(base.peaks.causal_provisional)}. The fast provisional picker reports a boundary "
+               f"`shift` frames after its peak bin (the end votes peak before the boundary they mark), so its "
+               f"latency from that peak bin is `shift` frames more than the column says. All these settings "
+               f"were chosen on simulated sessions 1-4 (`bench/tune_segmenter.py`), none on the demo or CMU "
+               f"86_01: no number here moved because it was tuned on.", "",
                "| data set | picker | provisional latency p50 / p95 | provisional F1 at ±0.5 s | retracted share "
                "| final latency p50 / p95 | final after truth, p50 | final F1 at ±0.5 s | mean error, frames (±1 s) "
                "| targets |", "|---|---|---|---|---|---|---|---|---|---|"]
     sections: list[str] = ["## Per data set", ""]
     runs: dict = {}  # (url, method) -> one pipeline run, shared by the truth sets of one recording
     for name, url, truth in truth_sets():
-        for method in METHODS:
+        for method, final, provisional in PICKERS:
             if (url, method) not in runs:
-                runs[(url, method)] = run(url, replace_in(base, "peaks.method", method), model)
+                cfg = replace_in(replace_in(base, "peaks.method", final), "peaks.provisional_method", provisional)
+                runs[(url, method)] = run(url, cfg, model)
                 print(f"{url} / {method}: done in {runs[(url, method)][2]:.1f} s", file=sys.stderr)
             events, n_frames, wall = runs[(url, method)]
             sections += section(name, truth, events, n_frames, wall, method, summary)
