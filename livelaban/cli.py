@@ -118,9 +118,9 @@ def _cmd_segment(args: argparse.Namespace) -> int:
     fmt = args.format or ("json" if args.output and args.output.endswith(".json") else "csv")
     if args.output:
         with open(args.output, "w", newline="") as out:
-            write_events(events, out, fmt)
+            write_events(events, out, fmt, all_events=args.all_events)
     else:
-        write_events(events, sys.stdout, fmt)
+        write_events(events, sys.stdout, fmt, all_events=args.all_events)
     return 0
 
 
@@ -160,6 +160,7 @@ def read_truth(path: str, *, rate_hz: float = ResampleConfig.rate_hz) -> list[in
 def _cmd_eval(args: argparse.Namespace) -> int:
     from livelaban.evaluate import (
         boundary_scores,
+        by_status,
         flat_scores,
         format_table5,
         latency_stats,
@@ -180,6 +181,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     for status, st in latency_stats([e for e in events if isinstance(e, Boundary)], fps=rate).items():
         print(f"latency {status}: n {st['n']}, p50 {st['p50_s']:.2f} s, p95 {st['p95_s']:.2f} s, "
               f"max {st['max_s']:.2f} s")
+    report = by_status(events, truth, fps=rate, n_frames=n_frames)
+    prov = report["provisional"]["scores"]["tolerances"]
+    print("provisional " + ", ".join(f"F1@{tol:g}s: {sc['f1']:.3f}" for tol, sc in prov.items())
+          + f"; retracted share: {report['retracted_share']:.3f}")
     return 0
 
 
@@ -415,6 +420,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="a recording (or a driver URL)")
     p.add_argument("-o", "--output", help="output file (default: stdout)")
     p.add_argument("--format", choices=["csv", "json"], help="default: from the output's extension, else csv")
+    p.add_argument("--all-events", action="store_true",
+                   help="every event as `run` sends it (provisional, final, retracted boundaries, segments), "
+                        "in that order, each with its status")
     p.add_argument("--config", help="settings file")
     p.set_defaults(func=_cmd_segment)
 

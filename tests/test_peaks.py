@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from livelaban.errors import BadFrame, ConfigError
+from livelaban.errors import BadFrame, ConfigError, InvariantError
 from livelaban.segment.histogram import histogram_offline
 from livelaban.segment.peaks import (
     ExtremaPicker,
@@ -23,7 +23,8 @@ MANUAL = [91, 170, 298, 355, 394, 481, 545, 695]  # the paper's Table 5, manual 
 
 
 def _online(picker, hist, first_frame=0):
-    """Feed bins one by one; return [(frame, height, decided_at_bin)], flush ones decided at the end."""
+    """Start over, feed bins one by one; return [(frame, height, decided_at_bin)], flush ones decided at the end."""
+    picker.reset()
     out = []
     for i, v in enumerate(hist):
         out += [(f, h, first_frame + i) for f, h in picker.process(first_frame + i, v)]
@@ -141,7 +142,12 @@ def test_threshold_online_equals_offline(hist, window, min_peak):
     offline = threshold_peaks(hist, window=window, min_peak=min_peak, locate="max")
     first = _online(picker, hist)
     assert _peaks(first) == offline
-    # flush reset the picker; an explicit reset after a partial stream as well: the replay is identical
+    # flush drained and kept the state: a second flush gives nothing, no bin is taken after it
+    assert picker.flush() == [] and (picker.settled == len(hist) or len(hist) == 0)
+    with pytest.raises(InvariantError, match="flushed"):
+        picker.process(len(hist), 0.0)
+    # reset after a partial stream: the replay is identical
+    picker.reset()
     for i, v in enumerate(hist[: len(hist) // 2]):
         picker.process(i, v)
     picker.reset()
@@ -156,7 +162,9 @@ def test_extrema_online_equals_offline(hist, prune):
     offline = extrema_peaks(hist, prune=prune, locate="max")
     first = _online(picker, hist)
     assert _peaks(first) == offline
+    assert picker.flush() == [] and (picker.settled == len(hist) or len(hist) == 0)  # flush drained, the state stays
     half = len(hist) // 2
+    picker.reset()
     for i, v in enumerate(hist[:half]):
         picker.process(i, v)
     picker.reset()
@@ -236,19 +244,19 @@ def test_paper_like_histogram(paper_hist, name):
 def test_bad_input_and_parameters():
     picker = ThresholdPicker(window=10)
     picker.process(5, 1.0)
-    with pytest.raises(BadFrame, match=r"bin 7: expected bin 6"):
+    with pytest.raises(InvariantError, match=r"bin 7: expected bin 6"):
         picker.process(7, 1.0)
     with pytest.raises(BadFrame, match=r"bin 6: histogram value must be finite, got nan"):
         picker.process(6, math.nan)
     with pytest.raises(BadFrame, match=r"must be 1-D and finite"):
         extrema_peaks(np.array([1.0, np.inf]))
-    with pytest.raises(ConfigError, match=r"window must be an int >= 2 bins, got 1"):
+    with pytest.raises(ConfigError, match=r"window must be an int >= 2, got 1"):
         ThresholdPicker(window=1)
-    with pytest.raises(ConfigError, match=r"min_peak must be a finite number >= 0.0, got -1"):
+    with pytest.raises(ConfigError, match=r"min_peak must be a finite number >= 0, got -1"):
         ThresholdPicker(min_peak=-1)
-    with pytest.raises(ConfigError, match=r"prune must be a finite number > 0.0, got 0"):
+    with pytest.raises(ConfigError, match=r"prune must be a finite number > 0, got 0"):
         ExtremaPicker(prune=0)
-    with pytest.raises(ConfigError, match=r"peaks.method: expected 'threshold' or 'extrema', got 'x'"):
+    with pytest.raises(ConfigError, match=r"peaks.method must be one of \('threshold', 'extrema'\), got 'x'"):
         make_picker("x")
     assert make_picker("threshold", window=50, min_gap=0).lag == 25
     assert make_picker("extrema", prune=3.0, min_gap=0).prune == 3.0
@@ -257,9 +265,10 @@ def test_bad_input_and_parameters():
 def test_docstring_examples():
     import doctest
 
-    import livelaban.segment.peaks
+    import livelaban.segment.peaks as peaks
 
-    assert doctest.testmod(livelaban.segment.peaks).failed == 0
+    for module in (peaks, peaks.threshold, peaks.extrema, peaks.spaced):
+        assert doctest.testmod(module).failed == 0, module.__name__
 
 
 @pytest.mark.parametrize("name", ["threshold", "extrema"])
@@ -309,7 +318,8 @@ def test_pickers_from_config():
     from livelaban.config import config_from_dict
     from livelaban.segment.peaks import make_pickers
 
-    final, prov = make_pickers(config_from_dict({"peaks": {"min_peak": 20.0, "min_gap": 0}}).peaks)
+    same = {"provisional_method": "same"}  # the paper's way: the final picker's method on the end votes
+    final, prov = make_pickers(config_from_dict({"peaks": {"min_peak": 20.0, "min_gap": 0, **same}}).peaks)
     assert isinstance(final, ThresholdPicker) and (final.window, final.min_peak, final.lag) == (100, 20.0, 50)
     assert isinstance(prov, ThresholdPicker) and prov.min_peak == 10.0  # provisional_scale 0.5
     assert final.locate == prov.locate == "centroid"  # the default
@@ -318,8 +328,15 @@ def test_pickers_from_config():
     cfg = config_from_dict({"peaks": {"method": "extrema", "prune": 30.0, "provisional": False, "min_gap": 0}}).peaks
     final, prov = make_pickers(cfg)
     assert isinstance(final, ExtremaPicker) and final.prune == 30.0 and prov is None
-    with pytest.raises(ConfigError, match=r"peaks.provisional_scale must be a finite number > 0.0, got 0.0"):
+    with pytest.raises(ConfigError, match=r"peaks.provisional_scale must be a finite number > 0, got 0.0"):
         make_pickers(config_from_dict({"peaks": {"provisional_scale": 0.0}}).peaks)
+    # the default: the paper's threshold picker final, the fast one provisional (decided 1 bin after its peak)
+    final, prov = make_pickers(config_from_dict({}).peaks)
+    from livelaban.segment.peaks import CausalPicker
+
+    assert isinstance(prov, CausalPicker) and (prov.lag, prov.shift) == (1, 6) and final.lag == 50 + 29
+    final, prov = make_pickers(config_from_dict({"peaks": {"method": "causal"}}).peaks)
+    assert isinstance(final, ThresholdPicker) and not final.centred and final.lag == 0 and final.window == 70
 
 
 def test_pruned_extrema_alternate_and_differ_by_prune(paper_hist):
@@ -482,7 +499,7 @@ def test_offline_peaks_follows_the_config():
     from livelaban.segment.peaks import SpacedPicker, make_pickers, offline_peaks
 
     cfg = config_from_dict({"peaks": {"method": "extrema", "prune": 10.0, "locate": "centroid",
-                                      "min_gap": 20}}).peaks
+                                      "min_gap": 20, "provisional_method": "same"}}).peaks
     final, prov = make_pickers(cfg)
     assert isinstance(final, SpacedPicker) and isinstance(prov, SpacedPicker)
     assert (final.picker.prune, prov.picker.prune, final.picker.reach, final.lag) == (10.0, 5.0, 50, 20)

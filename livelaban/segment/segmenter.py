@@ -18,7 +18,6 @@ confirmed later.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 
 import numpy as np
@@ -27,8 +26,9 @@ from livelaban.config import (  # the one source of the defaults
     ResampleConfig,
     ScorerConfig,
 )
-from livelaban.errors import ConfigError, InvariantError
+from livelaban.errors import InvariantError
 from livelaban.output.events import Boundary, Event, Segment
+from livelaban.params import check_int, check_number
 from livelaban.segment.histogram import BoundaryHistogram
 from livelaban.segment.scorer import IncrementalScorer
 from livelaban.stage import Picker, Stage
@@ -58,13 +58,9 @@ class Segmenter:
                  rate_hz: float = ResampleConfig.rate_hz, time_origin_s: float = 0.0, match_tol: int = 10,
                  performer: str = "0", effort_horizon: int = 2048, keep_trace: bool = False,
                  start_weight: float = ScorerConfig.start_weight) -> None:
-        if rate_hz <= 0:
-            raise ConfigError(f"rate_hz must be > 0, got {rate_hz!r}")
-        if not (isinstance(start_weight, (int, float)) and math.isfinite(start_weight) and start_weight >= 0):
-            raise ConfigError(f"start_weight must be a finite number >= 0, got {start_weight!r}")
-        self.start_weight = float(start_weight)
-        if match_tol < 0:
-            raise ConfigError(f"match_tol must be >= 0 frames, got {match_tol!r}")
+        check_number("rate_hz", rate_hz, low=0.0, strict_low=True)
+        self.start_weight = check_number("start_weight", start_weight, low=0.0)
+        check_int("match_tol", match_tol, low=0)
         self.features, self.scorer = features, scorer
         self.picker, self.provisional_picker = picker, provisional_picker
         self.rate_hz, self.time_origin_s = float(rate_hz), float(time_origin_s)
@@ -157,7 +153,9 @@ class Segmenter:
         return events
 
     def _provisional(self, first: int, values: np.ndarray, decided_at: int) -> list:
-        peaks = [p for i, v in enumerate(values) for p in self.provisional_picker.process(first + i, float(v))]
+        picker = self.provisional_picker
+        assert picker is not None  # called only with a provisional picker
+        peaks = [p for i, v in enumerate(values) for p in picker.process(first + i, float(v))]
         return self._provisional_peaks(peaks, decided_at)
 
     def _provisional_peaks(self, peaks: list, decided_at: int) -> list:
@@ -206,5 +204,6 @@ class Segmenter:
                 inside = starts >= start
                 total += diff[inside].sum(axis=0)
                 count += int(inside.sum())
-        effort = tuple(float(x) for x in (total / count if count else np.full(4, np.nan)))
+        space, time_, weight, flow = (float(x) for x in (total / count if count else np.full(4, np.nan)))
+        effort = (space, time_, weight, flow)
         return Segment(start, end, self._time(start), self._time(end), effort, decided_at, self.performer)
