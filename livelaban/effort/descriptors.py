@@ -52,14 +52,14 @@ def _window(points, s: int, e: int, fps: float) -> tuple[np.ndarray, int]:
     return x, s - lo
 
 
-def _derivatives(points, s, e, fps, order=3):
+def _derivatives(points, s, e, fps, order=3) -> tuple[np.ndarray, ...]:
     """Position and its first `order` time derivatives over s..e, each [N, 2, 3]."""
     x, off = _window(points, s, e, fps)
     out = [x]
     for _ in range(order):
         out.append(np.gradient(out[-1], axis=0) * fps)
     n = e - s + 1
-    return [d[off : off + n] for d in out]
+    return tuple(d[off : off + n] for d in out)
 
 
 def _space(x, v, a, j, fps):
@@ -92,27 +92,32 @@ def _minima(x, v, a, j, fps):
 
 def space_path_ratio(points, s: int, e: int, fps: float = 30.0) -> float:
     """Path length over straight-line distance (>= 1; indirect high)."""
-    return _space(*_derivatives(points, s, e, fps), fps)
+    x, v, a, j = _derivatives(points, s, e, fps)
+    return _space(x, v, a, j, fps)
 
 
 def weight_peak_kinetic(points, s: int, e: int, fps: float = 30.0) -> float:
     """Peak of the weighted squared speed (twice the kinetic energy per unit mass), m^2/s^2; strong high."""
-    return _weight(*_derivatives(points, s, e, fps), fps)
+    x, v, a, j = _derivatives(points, s, e, fps)
+    return _weight(x, v, a, j, fps)
 
 
 def time_mean_acceleration(points, s: int, e: int, fps: float = 30.0) -> float:
     """Mean weighted acceleration magnitude, m/s^2; sudden high."""
-    return _time(*_derivatives(points, s, e, fps), fps)
+    x, v, a, j = _derivatives(points, s, e, fps)
+    return _time(x, v, a, j, fps)
 
 
 def flow_log_dimensionless_jerk(points, s: int, e: int, fps: float = 30.0) -> float:
     """Weighted log dimensionless jerk, -ln(D^3 / v_peak^2 * int |j|^2 dt); lower is less smooth (bound)."""
-    return _flow(*_derivatives(points, s, e, fps), fps)
+    x, v, a, j = _derivatives(points, s, e, fps)
+    return _flow(x, v, a, j, fps)
 
 
 def flow_speed_minima_hz(points, s: int, e: int, fps: float = 30.0) -> float:
     """Wrist speed minima per second (stop-and-go); bound high."""
-    return _minima(*_derivatives(points, s, e, fps), fps)
+    x, v, a, j = _derivatives(points, s, e, fps)
+    return _minima(x, v, a, j, fps)
 
 
 _ALL = {
@@ -127,4 +132,5 @@ _ALL = {
 def descriptors(points, s: int, e: int, fps: float = 30.0) -> dict[str, float]:
     """All descriptors of frames s..e (filtered and differentiated once), keyed by function name."""
     kin = _derivatives(points, s, e, fps)
-    return {name: f(*kin, fps) for name, f in _ALL.items()}
+    x, v, a, j = kin
+    return {name: f(x, v, a, j, fps) for name, f in _ALL.items()}

@@ -97,7 +97,7 @@ def projection(factors: list[FactorModel], n_features: int) -> tuple[np.ndarray,
     w = np.zeros((n_features, off[-1]))
     b = np.zeros(off[-1])
     for g, fm in enumerate(factors):
-        np.add.at(w, (fm.columns, slice(off[g], off[g + 1])), fm.components / fm.scale[:, None])
+        np.add.at(w, (fm.columns, slice(off[g], off[g + 1])), fm.components / fm.scale[:, None])  # type: ignore[arg-type]  # numpy's stubs refuse slices in an index
         b[off[g] : off[g + 1]] = -(fm.mean / fm.scale) @ fm.components
     return w, b, off
 
@@ -259,7 +259,7 @@ def _slices(g: _Graph, factors: list[FactorModel], n_var: int, n_feat: int) -> t
         lo, hi = int(fm.columns.min()), int(fm.columns.max()) + 1
         fw1, b1 = fm.folded()
         w1 = np.zeros((n_var, hi - lo, fw1.shape[2]))
-        np.add.at(w1, (slice(None), fm.columns - lo), fw1)
+        np.add.at(w1, (slice(None), fm.columns - lo), fw1)  # type: ignore[arg-type]  # numpy's stubs refuse slices in an index
         xg = g.node(
             "Slice",
             ["X", g.const(f"{name}_lo", np.array([lo]), np.int64), g.const(f"{name}_hi", np.array([hi]), np.int64),
@@ -369,7 +369,7 @@ def _union(g: _Graph, factors: list[FactorModel], n_var: int, n_feat: int) -> tu
     b1 = np.zeros((n_var, 1, off[-1]))
     for i, fm in enumerate(factors):
         fw1, fb1 = fm.folded()
-        np.add.at(w1, (slice(None), fm.columns, slice(off[i], off[i + 1])), fw1)
+        np.add.at(w1, (slice(None), fm.columns, slice(off[i], off[i + 1])), fw1)  # type: ignore[arg-type]  # numpy's stubs refuse slices in an index
         b1[:, 0, off[i] : off[i + 1]] = fb1
     w2, b2 = _second_layer(factors, n_var, off)
     xt = g.node("Transpose", ["X"], "xt", perm=[1, 0, 2])  # [N, B, F]

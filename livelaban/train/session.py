@@ -95,7 +95,9 @@ def generate_session(
     # The plan, in model frames: stroke i moves over [a_i, b_i]; holds and rests keep the last pose.
     last_frame = int(np.floor(duration_s * FPS))
     cursor = int(REST_S * FPS)
-    plans, starts, strokes = [], [], []
+    plans: list = []
+    starts: list = []
+    strokes: list[dict] = []
     start, swivel, frame, prev = None, None, None, -1
     while True:
         k = int(rng.choice([i for i in range(len(PRIMITIVES)) if i != prev]))

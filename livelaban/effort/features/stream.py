@@ -327,6 +327,7 @@ class FeatureStream:
         ns = self._ns
         if ns:  # per-start sums and maxima of d(s, e) = d[e - s]: [sum d, sum i d, sum z d, max d, max i d, max z d]
             v3 = buf["v3"]
+            assert d is not None  # starts' distances need the points (planned together)
             v = np.take(d[:, self._ps_i], self._i_rot[r], axis=0, out=v3[:, :ns])
             np.multiply(self._jrot[r], v, out=v3[:, ns : 2 * ns])
             np.multiply(z0, v, out=v3[:, 2 * ns :])
@@ -341,9 +342,11 @@ class FeatureStream:
             if self._ncm + self._ncn:
                 o, ngp, ncm, ncn = self._o_c, self._ngp, self._ncm, self._ncn
                 g = np.take(big[:, self._o_g : self._o_g + ngp + self._ngn], self._half, axis=0, out=buf["gmid"])
+                assert mid is not None
                 np.maximum(g[:, :ncm], mid[:, :ncm], out=blk[:, o : o + ncm])
                 np.minimum(g[:, ngp : ngp + ncn], mid[:, nhp : nhp + ncn], out=blk[:, o + ncm : o + ncm + ncn])
             if ns:
+                assert mid is not None
                 self._start_block(e, d, blk, mid[:, nhs:])
         if self._nsp:
             self._running_extrema(r, fr[self._f_sp], z0, blk)
