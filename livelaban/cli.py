@@ -78,7 +78,70 @@ def _segment_run(args: argparse.Namespace, *, keep_trace: bool = False):
     return pipe, events, cfg
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
+class _LiveTools:
+    """The monitor page (--monitor) and show control (--control) of a run, wired to the loop by a `LoopTap`."""
+
+    def __init__(self, args: argparse.Namespace, prefix: str) -> None:
+        from livelaban.control import Control, ControlListener
+        from livelaban.output.monitor import MonitorFeed, MonitorServer, parse_listen
+
+        def log(message: str) -> None:
+            print(f"livelaban: {message}", file=sys.stderr, flush=True)
+
+        self.sinks: list = []
+        self.feed = self.server = self.control = self.listener = None
+        if args.control:
+            self.control = Control(log=log)
+            self.listener = ControlListener(args.control, self.control, prefix=prefix)
+            self.sinks.append(self.control)
+            host, port = self.listener.address
+            log(f"control on udp://{host}:{port} ({prefix}/control/{{reset,pause,resume,ping,mark}})")
+        if args.monitor:
+            self.feed = MonitorFeed()
+            try:
+                self.server = MonitorServer(self.feed, *parse_listen(args.monitor), log=log).start()
+            except BaseException:
+                self.close()
+                raise
+            self.sinks.append(self.feed)
+            log(f"monitor at {self.server.url}")
+
+    def attach(self, pipe, tap) -> None:
+        if self.control is not None:
+            self.control.attach(pipe, tap)
+        if self.feed is not None:
+            self.feed.attach(pipe, tap, self.control)
+
+    def ended(self, hold: bool) -> None:
+        """The stream ended: the page gets the final state; with `hold`, it stays up until Ctrl-C."""
+        if self.feed is None:
+            return
+        self.feed.tick(force=True)
+        if hold:
+            import signal
+            import threading
+
+            done = threading.Event()
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: done.set())
+            print(f"livelaban: the stream ended; the monitor stays at {self.server.url} until Ctrl-C",
+                  file=sys.stderr, flush=True)
+            while not done.wait(0.5):
+                pass
+
+    def close(self) -> None:
+        for part in (self.server, self.listener):
+            if part is not None:
+                part.stop() if part is self.server else part.close()
+
+
+def _cmd_replay_view(args: argparse.Namespace) -> int:
+    args.url = _source_url(args.file, speed0=False)
+    args.monitor = args.monitor or "127.0.0.1:8765"
+    return _cmd_run(args, hold=True)
+
+
+def _cmd_run(args: argparse.Namespace, *, hold: bool = False) -> int:
     import signal
 
     from livelaban.drivers.base import open_driver
@@ -99,8 +162,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     max_us = cfg.source.cpu_latency_us
     if args.cpu_latency_us is not None:  # the command line decides; a negative bound there means none
         max_us = args.cpu_latency_us if args.cpu_latency_us >= 0 else None
+    from livelaban.control import LoopTap
+
     with _cpu_latency(max_us), open_driver(url) as driver:
-        pipe = Pipeline(driver, chain_factory(cfg, model), sinks, status_interval_s=cfg.osc.status_interval_s)
+        tools = _LiveTools(args, cfg.osc.prefix)
+        tap = LoopTap(driver)
+        pipe = Pipeline(tap, chain_factory(cfg, model), sinks + tools.sinks,
+                        status_interval_s=cfg.osc.status_interval_s)
+        tools.attach(pipe, tap)
         for sig in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C ends the run cleanly: flush, counts, exit 0
             signal.signal(sig, lambda *_: pipe.stop())
         shown = [0]
@@ -113,12 +182,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         try:
             pipe.run(duration_s=args.duration_s, on_status=on_status)
+            tools.ended(hold and not pipe.stopped)
         finally:
+            tools.close()
             if osc is not None:
                 osc.close()
     for message in pipe.errors[shown[0]:]:
         print(f"livelaban: skipped: {message}", file=sys.stderr)
-    counts = ", ".join(f"{k} {v}" for k, v in {**pipe.counters, **driver.counters}.items())
+    counts = ", ".join(f"{k} {v}" for k, v in {**pipe.counters, **driver.counters, **tap.tap_counters}.items())
     print(f"livelaban: done: {counts}", file=sys.stderr)
     return 0
 
@@ -300,6 +371,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _live_options(p: argparse.ArgumentParser, *, monitor_default: str | None = None) -> None:
+    p.add_argument("--monitor", metavar="[HOST:]PORT",
+                   help="serve the monitor page on HOST (default 127.0.0.1) and PORT (0: any free one)"
+                        + (f"; default {monitor_default}" if monitor_default else "; default: off"))
+    p.add_argument("--control", metavar="udp://HOST:PORT",
+                   help="listen for show control over OSC (docs/osc.md, \"Control\"); default: off")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="livelaban", description=__doc__)
     parser.add_argument("--version", action="version", version=f"livelaban {__version__}")
@@ -315,7 +394,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cpu-latency-us", type=int, metavar="US",
                    help="hold a CPU wake-up latency bound while running (Linux, root; 0: CPUs poll when idle; "
                         "-1: none; default: source.cpu_latency_us of the config)")
+    _live_options(p)
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("replay-view", help="replay a recording in real time with the monitor page, to rehearse")
+    p.add_argument("file", help="a recording (or a replay: URL, e.g. replay:take.c3d?speed=2)")
+    p.add_argument("--config", help="settings file")
+    p.add_argument("--osc", action="append", help="OSC target udp://host:port or tcp://host:port (repeatable)")
+    p.add_argument("--duration-s", type=float, help="stop after this many seconds")
+    p.set_defaults(func=_cmd_replay_view, cpu_latency_us=None)
+    _live_options(p, monitor_default="127.0.0.1:8765")
 
     p = sub.add_parser("segment", help="segment a recording offline, as fast as it goes (CSV or JSON)")
     p.add_argument("file", help="a recording (or a driver URL)")

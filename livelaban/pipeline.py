@@ -94,6 +94,10 @@ class Pipeline:
                     self.counters["sink_errors"] += 1
                     self._note(f"sink {sink!r}: {exc}")
 
+    def emit(self, events: list) -> None:
+        """Send events made outside the chains (a control cue's `Mark`) to every sink, as the loop's own."""
+        self._emit(events)
+
     def _note(self, message: str) -> None:
         if len(self.errors) < 100:
             self.errors.append(message)

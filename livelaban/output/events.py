@@ -64,3 +64,16 @@ class Status:
     skipped: int
     latency_ms: float
     performers: int
+
+
+@dataclass(frozen=True)
+class Mark:
+    """A cue the operator stamped into the stream (`/livelaban/control/mark`, `livelaban/control.py`).
+
+    `t_s` is the source clock time of the newest frame read when the cue arrived (NaN before the first
+    frame); `frames` the frames the loop had read by then.
+    """
+
+    name: str
+    t_s: float
+    frames: int

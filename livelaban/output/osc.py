@@ -33,7 +33,7 @@ from pythonosc import slip
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from livelaban.errors import ConfigError, LivelabanError
-from livelaban.output.events import FACTORS, Boundary, Segment, Status
+from livelaban.output.events import FACTORS, Boundary, Mark, Segment, Status
 
 DEFAULT_PREFIX = "/livelaban"
 BOUNDARY_STATUSES = ("provisional", "final", "retracted")
@@ -104,7 +104,7 @@ def check_prefix(prefix: str) -> str:
     return prefix
 
 
-def encode(event: Boundary | Segment | Status, *, prefix: str = DEFAULT_PREFIX) -> tuple[str, list[Arg]]:
+def encode(event: Boundary | Segment | Status | Mark, *, prefix: str = DEFAULT_PREFIX) -> tuple[str, list[Arg]]:
     """The OSC address and typed arguments of `event`, as `docs/osc.md` lays them out.
 
     Floats come back rounded to float32, as the receiver will see them. Raises `LivelabanError` for an
@@ -151,7 +151,12 @@ def encode(event: Boundary | Segment | Status, *, prefix: str = DEFAULT_PREFIX) 
             _int(event.performers, "status performers"),
             ("i", mask),
         ]
-    raise LivelabanError(f"OSC: cannot encode {type(event).__name__} {event!r}; expected Boundary, Segment or Status")
+    if isinstance(event, Mark):
+        (t_s,), mask = _flagged([event.t_s])
+        return f"{prefix}/mark", [_str(event.name, "mark name"), t_s, _int(event.frames, "mark frames"), ("i", mask)]
+    raise LivelabanError(
+        f"OSC: cannot encode {type(event).__name__} {event!r}; expected Boundary, Segment, Status or Mark"
+    )
 
 
 def build(address: str, args: list[Arg]) -> bytes:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from livelaban.output.events import Boundary, Segment, Status
+from livelaban.output.events import Boundary, Mark, Segment, Status
 
 
 class PrintSink:
@@ -28,6 +28,8 @@ class PrintSink:
                 f"segment  performer {event.performer}  frames {event.start}-{event.end}  "
                 f"t {event.t_start_s:.2f}-{event.t_end_s:.2f} s  effort (space time weight flow) {eff}"
             )
+        elif isinstance(event, Mark):
+            line = f"mark     {event.name!r}  t {event.t_s:8.2f} s  after {event.frames} frames"
         elif isinstance(event, Status):
             return
         else:

@@ -32,6 +32,8 @@ from livelaban.segment.scorer import IncrementalScorer
 class Segmenter:
     """Bouchard & Badler's segmentation, one frame at a time.
 
+    `recent_bins()` gives the newest `RECENT_BINS` final histogram bins (for a monitor's live view).
+
     Args:
         features: a feature stream stage (`process(points) -> (end, rows) | None`, `lag`), configured for
             the scorer's feature lengths (`scorer.feature_min_len .. scorer.feature_max_len`).
@@ -88,6 +90,16 @@ class Segmenter:
         self._last_final: int | None = None
         self._ratings: deque = deque()  # (end, starts, effort [n, 4]) of rated segments, for Segment events
         self.trace: list[float] = []  # final histogram bins 0, 1, ... when keep_trace
+        self._recent: deque = deque(maxlen=self.RECENT_BINS)  # the newest final bins, for `recent_bins`
+        self._recent_next = 0  # one past the newest final bin
+
+    RECENT_BINS = 1024
+    """Final bins kept for `recent_bins`: 34 s at 30 Hz, a monitor's 20 s and its thresholds' windows."""
+
+    def recent_bins(self) -> tuple[int, np.ndarray]:
+        """The newest final histogram bins kept (at most `RECENT_BINS`): (model frame of the first, a copy)."""
+        values = np.fromiter(self._recent, np.float64, len(self._recent))
+        return self._recent_next - values.size, values
 
     def _time(self, frame: int) -> float:
         return self.time_origin_s + frame / self.rate_hz
@@ -151,6 +163,8 @@ class Segmenter:
     def _finals(self, first: int, values: np.ndarray, decided_at: int) -> list:
         if self.keep_trace:
             self.trace.extend(values.tolist())
+        self._recent.extend(values.tolist())
+        self._recent_next = first + values.size
         events: list = []
         for i, v in enumerate(values):
             for f, h in self.picker.process(first + i, float(v)):
