@@ -8,6 +8,13 @@ Prints, side by side in one run:
 
     python bench/bench_live.py [--model PATH] [--file replay/demo.c3d] [--threads 1]
 
+With ``--monitor``, it prints instead the live loop's per-frame time (a driver frame's receive to the end of
+its processing, the p99 that `/status` reports) on a real-time replay, without and with the monitor page open
+in headless Chromium, alternating over ``--rounds``, side by side; ``--screenshot PNG`` saves the page at the
+end of the last run with the browser (`docs/monitor.png`):
+
+    python bench/bench_live.py --monitor [--seconds 40] [--rounds 2] [--screenshot docs/monitor.png]
+
 Times are wall clock on this machine with the given onnxruntime threads; run it on an idle machine.
 """
 
@@ -33,7 +40,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--file", default=str(ROOT / "replay" / "demo.c3d"))
     ap.add_argument("--model", default="", help="ONNX model (default: the shipped one)")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--monitor", action="store_true", help="the loop without and with the monitor page open")
+    ap.add_argument("--seconds", type=float, default=40.0, help="--monitor: seconds of the file per run")
+    ap.add_argument("--rounds", type=int, default=2, help="--monitor: runs of each kind, alternating")
+    ap.add_argument("--screenshot", help="--monitor: save the page as this PNG at the end")
     args = ap.parse_args(argv)
+    if args.monitor:
+        from bench_monitor import compare
+
+        return compare(args)
 
     from livelaban.drivers.base import open_driver
 

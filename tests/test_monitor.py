@@ -25,7 +25,7 @@ from livelaban.drivers.base import open_driver
 from livelaban.errors import ConfigError
 from livelaban.output.events import Boundary, Segment, Status
 from livelaban.output.monitor import MonitorFeed, MonitorServer, parse_listen
-from livelaban.output.monitor.state import render, thresholds
+from livelaban.output.monitor.state import StateText, decode_bins, render, thresholds
 from livelaban.pipeline import Pipeline
 from livelaban.segment.peaks import dynamic_threshold
 from livelaban.wiring import chain_factory, load_model
@@ -127,16 +127,18 @@ def test_the_state_holds_the_events_and_the_segmenters_histogram(demo_run):
     # the histogram: the segmenter's final bins of the last 20 s, with the picker's thresholds
     trace = np.asarray(demo_run["pipe"].chains["0"].segmenter.trace)
     hist = perf["hist"]
-    n = len(hist["votes"])
+    votes, upper = decode_bins(hist["votes"]), decode_bins(hist["upper"])
+    n = hist["n"]
+    assert votes.size == upper.size == n and hist["dt_s"] == 1 / 30
     now_s = perf["now_s"]
-    assert hist["t_s"][0] >= now_s - 20.0 > hist["t_s"][0] - 1 / 30  # 20 s before the newest model frame
-    np.testing.assert_array_equal(hist["votes"], trace[-n:])
+    assert hist["t0_s"] >= now_s - 20.0 > hist["t0_s"] - 1 / 30  # 20 s before the newest model frame
+    np.testing.assert_array_equal(votes, trace[-n:].astype(np.float32))
     origin = demo_run["pipe"].chains["0"].segmenter.time_origin_s
-    np.testing.assert_allclose(hist["t_s"], origin + np.arange(trace.size - n, trace.size) / 30.0)
+    assert hist["t0_s"] == pytest.approx(origin + (trace.size - n) / 30.0)
     ref = dynamic_threshold(trace, window=cfg.peaks.window)[-n:] + cfg.peaks.min_peak / 2
-    known = np.array([u is not None for u in hist["upper"]])
+    known = ~np.isnan(upper)
     assert known.sum() == n - cfg.peaks.window // 2 and not known[-1]
-    np.testing.assert_allclose(np.array(hist["upper"])[known].astype(float), ref[known], atol=1e-9)
+    np.testing.assert_allclose(upper[known], ref[known].astype(np.float32), rtol=1e-6)
     assert perf["now_s"] == pytest.approx(origin + (demo_run["pipe"].chains["0"].n_model_frames - 1) / 30.0)
     assert state["counts"]["boundary"] == len(boundaries) and state["feed"]["snapshots"] > 100
 
@@ -169,6 +171,8 @@ def test_state_over_http_and_websocket_agree(server, demo_run):
         time.sleep(0.02)
     status, ctype, body = get(server.url + "state")
     state = json.loads(body)
+    assert state == json.loads(StateText().text(demo_run["snap"], monitor=state["monitor"])) | {
+        "seq": state["seq"], "wall_s": state["wall_s"], "feed": state["feed"]}
     assert ctype.startswith("application/json") and state["performers"][0]["boundaries"]
     expected = render(demo_run["snap"])
     assert state["performers"] == expected["performers"] and state["status"] == expected["status"]

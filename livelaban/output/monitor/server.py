@@ -10,7 +10,6 @@ Nothing on the page comes from elsewhere: uPlot (MIT, `static/LICENSE.uPlot`) is
 from __future__ import annotations
 
 import asyncio
-import json
 import socket
 import threading
 from collections.abc import Callable
@@ -18,8 +17,8 @@ from pathlib import Path
 
 from aiohttp import WSMsgType, web
 
-from livelaban.errors import ConfigError
-from livelaban.output.monitor.state import render
+from livelaban.errors import ConfigError, LivelabanError
+from livelaban.output.monitor.state import StateText
 
 STATIC = Path(__file__).resolve().parent / "static"
 
@@ -54,18 +53,24 @@ class MonitorServer:
         bound = self._sock.getsockname()
         shown = f"[{bound[0]}]" if family == socket.AF_INET6 else bound[0]
         self.url = f"http://{shown}:{bound[1]}/"
-        self.counters = {"updates": 0, "clients": 0, "client_dropped": 0, "state_requests": 0}
-        self.text = json.dumps(render(None, window_s=window_s))
+        self.counters = {"updates": 0, "clients": 0, "client_dropped": 0, "state_requests": 0, "render_errors": 0}
+        self._encoder = StateText(window_s=window_s)
+        self.text = self._encoder.text(None)
         self._clients: set = set()
         self._busy: set = set()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stopping: asyncio.Event | None = None
         self._ready = threading.Event()
+        self._failed: Exception | None = None
         self._thread = threading.Thread(target=self._run, name="livelaban-monitor", daemon=True)
 
     def start(self) -> MonitorServer:
+        """Run the server's thread; return once it serves (raise `LivelabanError` if it could not start)."""
         self._thread.start()
-        self._ready.wait(10.0)
+        self._ready.wait(30.0)
+        if self._failed is not None or not self._ready.is_set():
+            self._sock.close()
+            raise LivelabanError(f"monitor: the server did not start: {self._failed or 'no answer in 30 s'}")
         return self
 
     def stop(self) -> None:
@@ -79,6 +84,11 @@ class MonitorServer:
         loop = self._loop = asyncio.new_event_loop()
         try:
             loop.run_until_complete(self._main())
+        except Exception as exc:  # noqa: BLE001 — said by start(), or in the log once running
+            self._failed = exc
+            if self._ready.is_set():
+                self.log(f"monitor: the server stopped: {exc!r}")
+            self._ready.set()
         finally:
             loop.close()
 
@@ -110,9 +120,13 @@ class MonitorServer:
         snap = self.feed.take()
         if snap is None:
             return
-        state = render(snap, window_s=self.window_s)
-        state["monitor"] = dict(self.counters)
-        self.text = json.dumps(state, allow_nan=False)
+        try:
+            self.text = self._encoder.text(snap, monitor=dict(self.counters))
+        except (TypeError, ValueError) as exc:  # a value JSON cannot hold: a bug upstream, said once
+            self.counters["render_errors"] += 1
+            if self.counters["render_errors"] == 1:
+                self.log(f"monitor: cannot encode the state: {exc}")
+            return
         self.counters["updates"] += 1
         for ws in list(self._clients):
             if ws in self._busy:

@@ -6,8 +6,9 @@ Pure functions, no I/O; they run in the server's thread. The layout (``docs/moni
 - ``status``: the loop's latest `Status` (fps, frames, dropped, malformed, skipped, latency_ms = p99,
   performers) plus the driver's ``reconnects``, or null before the first one; ``driver``: every driver counter;
 - ``performers``: per performer, ``now_s`` (time of its newest model frame), ``hist`` (the final
-  histogram bins of the last `window_s` seconds: ``t_s``, ``votes``, and the dual dynamic threshold's
-  ``upper`` and ``lower``, null where the picker has not judged the bin yet or has no thresholds),
+  histogram bins of the last `window_s` seconds, bin k at ``t0_s + k * dt_s``, ``n`` of them: ``votes``,
+  and the dual dynamic threshold's ``upper`` and ``lower``, NaN where the picker has not judged the bin yet
+  or has no thresholds; each array float32 in base64, `decode_bins`),
   ``boundaries`` (every provisional, final and retracted boundary kept, in the order decided),
   ``segments`` (Effort as ``{space, time, weight, flow}``, null where unrated), ``other`` (later event kinds);
 - ``marks``: the cues stamped; ``counts``: events seen per kind; ``feed`` and ``monitor``: the handoff's
@@ -18,6 +19,8 @@ Times are source clock seconds, as in the events; NaN is written as null.
 
 from __future__ import annotations
 
+import base64
+import json
 import math
 from dataclasses import asdict, is_dataclass
 
@@ -40,60 +43,116 @@ def thresholds(first: int, bins: np.ndarray, window: int, min_peak: float) -> tu
     return mean + min_peak / 2, mean - min_peak / 2
 
 
-def _clean(value):
-    if isinstance(value, float):
-        return None if not math.isfinite(value) else value
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    return value
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def _fields(event) -> dict:
+    """An event's fields (flat frozen dataclasses: their __dict__ is their fields; asdict's deep copy is 30x
+    slower), non-finite floats as None."""
+    fields = vars(event) if hasattr(event, "__dict__") else asdict(event)
+    return {k: (_finite(v) if isinstance(v, float) else v) for k, v in fields.items()}
+
+
+def _f32(values: np.ndarray) -> str:
+    return base64.b64encode(np.asarray(values, dtype="<f4").tobytes()).decode("ascii")
+
+
+def decode_bins(text: str) -> np.ndarray:
+    """A histogram array of the state (base64 of little-endian float32) as float32 values, NaN where unknown."""
+    return np.frombuffer(base64.b64decode(text), dtype="<f4")
 
 
 def _histogram(h: dict, window_s: float) -> tuple[float, dict]:
+    """The bins of the last `window_s` seconds: bin k of ``votes``, ``upper``, ``lower`` is at source time
+    ``t0_s + k * dt_s``. The arrays are float32 in base64 (`decode_bins`): 600 bins as JSON numbers cost
+    the server's thread milliseconds of float formatting with the GIL held, as bytes some microseconds."""
     rate, origin, first, bins = h["rate_hz"], h["time_origin_s"], h["first"], h["bins"]
     now_s = origin + (h["n_frames"] - 1) / rate if h["n_frames"] else origin
-    t = origin + (first + np.arange(bins.size)) / rate
+    start = max(first, int(math.ceil((now_s - window_s - origin) * rate - 1e-9)))
     if h["thresholds"] is not None:
         upper, lower = thresholds(first, bins, *h["thresholds"])
     else:
         upper = lower = np.full(bins.size, np.nan)
-    keep = t >= now_s - window_s
-    cut = {"t_s": t[keep], "votes": bins[keep], "upper": upper[keep], "lower": lower[keep]}
-    return now_s, {k: v.tolist() for k, v in cut.items()}
+    cut = slice(start - first, None)
+    return now_s, {"t0_s": origin + start / rate, "dt_s": 1.0 / rate, "n": int(bins[cut].size),
+                   "votes": _f32(bins[cut]), "upper": _f32(upper[cut]), "lower": _f32(lower[cut])}
 
 
 def _segment(s) -> dict:
-    d = asdict(s)
-    d["effort"] = dict(zip(FACTORS, s.effort))
+    d = _fields(s)
+    d["effort"] = {k: _finite(v) for k, v in zip(FACTORS, s.effort)}
     return d
 
 
-def render(snap: dict | None, *, window_s: float = 20.0) -> dict:
+_EVENT_LISTS = ("boundaries", "segments", "other")
+
+
+def _other(e) -> dict:
+    return {"kind": type(e).__name__.lower(), **(_fields(e) if is_dataclass(e) else {"repr": repr(e)})}
+
+
+class StateText:
+    """`render` as JSON text, each event encoded once: events are immutable, so an event's text is kept (by
+    identity, for as long as snapshots hold it) and only the histogram and the counters are encoded anew.
+    Encoding runs in the server's thread while holding the GIL; this keeps that time small (about a
+    millisecond per update for 20 s of histogram), so that the loop's thread is seldom kept waiting."""
+
+    def __init__(self, *, window_s: float = 20.0) -> None:
+        self.window_s = window_s
+        self._texts: dict[int, tuple[object, str]] = {}
+
+    def _encode(self, event, make) -> str:
+        kept = self._texts.get(id(event))
+        if kept is not None and kept[0] is event:
+            return kept[1]
+        text = json.dumps(make(event), allow_nan=False)
+        self._texts[id(event)] = (event, text)
+        return text
+
+    def text(self, snap: dict | None, **extra) -> str:
+        """The JSON text of ``render(snap) | extra``."""
+        state = render(snap, window_s=self.window_s, events=False) | extra
+        performers = state.pop("performers")
+        lists = [] if snap is None else [snap["events"].get(p["id"], {}) for p in performers]
+        parts = []
+        used: set[int] = set()
+        for entry, events in zip(performers, lists):
+            inner = json.dumps(entry, allow_nan=False)[:-1]
+            for key, make in zip(_EVENT_LISTS, (_fields, _segment, _other)):
+                items = events.get(key, ())
+                used.update(map(id, items))
+                inner += f', "{key}": [' + ", ".join(self._encode(e, make) for e in items) + "]"
+            parts.append(inner + "}")
+        self._texts = {k: v for k, v in self._texts.items() if k in used}
+        return json.dumps(state, allow_nan=False)[:-1] + ', "performers": [' + ", ".join(parts) + "]}"
+
+
+def render(snap: dict | None, *, window_s: float = 20.0, events: bool = True) -> dict:
     """The JSON-able state of a feed snapshot (None: before the first, an empty state)."""
     if snap is None:
         return {"seq": 0, "window_s": window_s, "paused": False, "status": None, "performers": [], "marks": []}
     status = None
     if snap["status"] is not None:
-        status = asdict(snap["status"]) | {"reconnects": int(snap["driver"].get("reconnects", 0))}
+        status = _fields(snap["status"]) | {"reconnects": int(snap["driver"].get("reconnects", 0))}
     names = sorted(set(snap["histograms"]) | set(snap["events"]))
     performers = []
     for name in names:
-        events = snap["events"].get(name, {"boundaries": (), "segments": (), "other": ()})
+        evs = snap["events"].get(name, {"boundaries": (), "segments": (), "other": ()})
         entry: dict = {"id": name, "rate_hz": None, "now_s": None, "hist": None}
         if name in snap["histograms"]:
             entry["rate_hz"] = snap["histograms"][name]["rate_hz"]
             entry["now_s"], entry["hist"] = _histogram(snap["histograms"][name], window_s)
-        entry["boundaries"] = [asdict(b) for b in events["boundaries"]]
-        entry["segments"] = [_segment(s) for s in events["segments"]]
-        entry["other"] = [{"kind": type(e).__name__.lower(), **(asdict(e) if is_dataclass(e) else {"repr": repr(e)})}
-                          for e in events["other"]]
+        if events:
+            entry["boundaries"] = [_fields(b) for b in evs["boundaries"]]
+            entry["segments"] = [_segment(s) for s in evs["segments"]]
+            entry["other"] = [_other(e) for e in evs["other"]]
         performers.append(entry)
-    return _clean({
+    return {
         "seq": snap["seq"], "wall_s": snap["wall_s"], "window_s": window_s,
         "paused": snap["paused"], "paused_frames": snap["paused_frames"],
         "status": status, "driver": snap["driver"], "control": snap["control"],
         "performers": performers,
-        "marks": [asdict(m) for m in snap["marks"]],
+        "marks": [_fields(m) for m in snap["marks"]],
         "counts": snap["counts"], "feed": snap["feed"],
-    })
+    }

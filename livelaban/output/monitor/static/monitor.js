@@ -7,6 +7,13 @@ const COLORS = { final: "#1a7f37", provisional: "#d97706", retracted: "#9ca3af",
 const charts = new Map(); // performer id -> {plot, range, state}
 let marks = [];
 
+// A histogram array of the state: little-endian float32 in base64; NaN (not judged yet) becomes a gap.
+function f32(b64) {
+  const bytes = atob(b64), u8 = new Uint8Array(bytes.length);
+  for (let i = 0; i < bytes.length; i++) u8[i] = bytes.charCodeAt(i);
+  return Array.from(new Float32Array(u8.buffer), (v) => (Number.isNaN(v) ? null : v));
+}
+
 function fmt(x, digits) { return x === null || x === undefined ? "–" : x.toFixed(digits); }
 
 function statusLine(s) {
@@ -90,8 +97,8 @@ function showPerformer(p, windowS) {
   const now = p.now_s === null ? 0 : p.now_s;
   entry.range = [now - windowS, now];
   entry.el.querySelector(".now").textContent = p.now_s === null ? "" : `now ${now.toFixed(1)} s`;
-  const h = p.hist || { t_s: [], votes: [], upper: [], lower: [] };
-  entry.plot.setData([h.t_s, h.votes, h.upper, h.lower]);
+  const h = p.hist;
+  if (h) entry.plot.setData([Array.from({ length: h.n }, (_, k) => h.t0_s + k * h.dt_s), f32(h.votes), f32(h.upper), f32(h.lower)]);
   entry.el.querySelector(".segments").innerHTML = p.segments.slice(-6).reverse().map(effortBars).join("");
   entry.el.querySelector("table.boundaries tbody").innerHTML = p.boundaries.slice(-12).reverse().map((b) =>
     `<tr class="boundary ${b.status}"><td>${b.status}</td><td>${b.frame}</td><td>${b.t_s.toFixed(2)}</td>` +

@@ -1,0 +1,112 @@
+"""`bench_live.py --monitor`: the live loop's per-frame time without and with the monitor page in a browser.
+
+Each run replays the file in real time (``speed=1``, as a live source delivers) through the loop of
+`livelaban run` (`Pipeline` behind a `LoopTap`); a run "with the page" also has the monitor feed and server
+and headless Chromium (Debian's ``chromium`` and ``chromedriver``, driven by selenium) showing the page
+throughout. The figure is the loop's own: a frame's receive to the end of its processing, p50/p99/max over
+every frame of the run. Runs alternate (without, with, without, with, ...) so that a machine shared with other
+work loads both kinds alike.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import time
+
+import numpy as np
+
+CHROME_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                "--window-size=1200,900"]
+
+
+def _chromium(url: str, profile: str):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+
+    options = Options()
+    options.binary_location = shutil.which("chromium")
+    for flag in [*CHROME_FLAGS, f"--user-data-dir={profile}"]:
+        options.add_argument(flag)
+    browser = webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=options)
+    browser.get(url)
+    return browser
+
+
+def _run(args, cfg, model, *, page: bool, screenshot: str | None = None) -> tuple[np.ndarray, dict]:
+    from livelaban.control import LoopTap
+    from livelaban.drivers.base import open_driver
+    from livelaban.output.monitor import MonitorFeed, MonitorServer
+    from livelaban.pipeline import Pipeline
+    from livelaban.wiring import chain_factory
+
+    feed = server = browser = None
+    sinks: list = []
+    counters: dict = {}
+    try:
+        if page:
+            feed = MonitorFeed()
+            server = MonitorServer(feed).start()
+            sinks.append(feed)
+            browser = _chromium(server.url, tempfile.mkdtemp(prefix="livelaban-bench-chromium-"))
+            deadline = time.monotonic() + 30
+            while server.counters["clients"] < 1 and time.monotonic() < deadline:
+                time.sleep(0.05)
+        with open_driver(f"replay:{args.file}?speed=1&end_s={args.seconds}") as driver:
+            tap = LoopTap(driver)
+            pipe = Pipeline(tap, chain_factory(cfg, model), sinks, status_interval_s=1.0)
+            if feed is not None:
+                feed.attach(pipe, tap)
+            pipe.run()
+        if page:
+            feed.tick(force=True)
+            time.sleep(1.0)  # the server's next update reaches the page
+            if screenshot:
+                browser.save_screenshot(screenshot)
+            counters = {**server.counters, "replaced": feed.counters["dropped"]}
+    finally:
+        if browser is not None:
+            browser.quit()
+        if server is not None:
+            server.stop()
+    return np.asarray(pipe.latencies_ms), counters
+
+
+def _row(label: str, ms: np.ndarray) -> str:
+    return (f"  {label:<22} p50 {np.percentile(ms, 50):6.2f}  p99 {np.percentile(ms, 99):6.2f}  "
+            f"max {ms.max():7.2f} ms  ({ms.size} frames)")
+
+
+def compare(args) -> int:
+    from livelaban.config import Config, replace_in
+    from livelaban.wiring import load_model
+
+    if shutil.which("chromium") is None or shutil.which("chromedriver") is None:
+        print("bench_live --monitor needs chromium and chromedriver (Debian: chromium chromium-driver)")
+        return 1
+    cfg = replace_in(replace_in(Config(), "model.path", args.model), "model.threads", args.threads)
+    model = load_model(cfg)
+    print(f"{args.file}: first {args.seconds:g} s replayed in real time, {args.rounds} rounds; {model!r}; "
+          f"onnxruntime threads {args.threads}")
+    print("per driver frame, its receive to the end of its processing (the loop's p99 in /status):")
+    without, with_page, counters = [], [], {}
+    for k in range(args.rounds):
+        ms, _ = _run(args, cfg, model, page=False)
+        without.append(ms)
+        print(_row(f"round {k + 1} without page", ms), flush=True)
+        last = k == args.rounds - 1
+        ms, counters = _run(args, cfg, model, page=True, screenshot=args.screenshot if last else None)
+        with_page.append(ms)
+        print(_row(f"round {k + 1} with page", ms), flush=True)
+    a, b = np.concatenate(without), np.concatenate(with_page)
+    print(_row("all without page", a))
+    print(_row("all with page", b))
+    ratio = np.percentile(b, 99) / np.percentile(a, 99)
+    print(f"p99 with the page / without: {ratio:.3f} (target <= 1.10: {'met' if ratio <= 1.10 else 'NOT met'})")
+    print(f"monitor, last run: {counters.get('updates', 0)} updates, {counters.get('client_dropped', 0)} dropped "
+          f"for a slow page, {counters.get('replaced', 0)} snapshots replaced before the server took them")
+    if args.screenshot:
+        print(f"wrote {args.screenshot}")
+    return 0
