@@ -1,15 +1,16 @@
 """`bench_live.py --monitor`: the live loop's per-frame time without and with the monitor page in a browser.
 
 Each run replays the file in real time (``speed=1``, as a live source delivers) through the loop of
-`livelaban run` (`Pipeline` behind a `LoopTap`); a run "with the page" also has the monitor feed and server
-and headless Chromium (Debian's ``chromium`` and ``chromedriver``, driven by selenium) showing the page
-throughout. The figure is the loop's own: a frame's receive to the end of its processing, p50/p99/max over
-every frame of the run. Runs alternate (without, with, without, with, ...) so that a machine shared with other
+`livelaban run` (`Pipeline` behind a `LoopTap`); a run "server, no page" also has the monitor's feed and
+server, and "with page" headless Chromium too (Debian's ``chromium`` and ``chromedriver``, driven by
+selenium) showing the page throughout, on the same machine. The figure is the loop's own: a frame's receive to the end of its processing, p50/p99/max over
+every frame of the run. Runs alternate (without, server, with page, without, ...) so that a machine shared with other
 work loads both kinds alike.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 import time
@@ -35,9 +36,11 @@ def _chromium(url: str, profile: str):
     return browser
 
 
-def _run(args, cfg, model, *, page: bool, screenshot: str | None = None) -> tuple[np.ndarray, dict]:
-    from livelaban.control import LoopTap
+def _run(args, cfg, model, *, server_on: bool, page: bool,
+         screenshot: str | None = None) -> tuple[np.ndarray, dict]:
     from livelaban.drivers.base import open_driver
+
+    from livelaban.control import LoopTap
     from livelaban.output.monitor import MonitorFeed, MonitorServer
     from livelaban.pipeline import Pipeline
     from livelaban.wiring import chain_factory
@@ -46,10 +49,11 @@ def _run(args, cfg, model, *, page: bool, screenshot: str | None = None) -> tupl
     sinks: list = []
     counters: dict = {}
     try:
-        if page:
+        if server_on:
             feed = MonitorFeed()
             server = MonitorServer(feed).start()
             sinks.append(feed)
+        if page:
             browser = _chromium(server.url, tempfile.mkdtemp(prefix="livelaban-bench-chromium-"))
             deadline = time.monotonic() + 30
             while server.counters["clients"] < 1 and time.monotonic() < deadline:
@@ -60,7 +64,7 @@ def _run(args, cfg, model, *, page: bool, screenshot: str | None = None) -> tupl
             if feed is not None:
                 feed.attach(pipe, tap)
             pipe.run()
-        if page:
+        if server_on:
             feed.tick(force=True)
             time.sleep(1.0)  # the server's next update reaches the page
             if screenshot:
@@ -90,19 +94,22 @@ def compare(args) -> int:
     model = load_model(cfg)
     print(f"{args.file}: first {args.seconds:g} s replayed in real time, {args.rounds} rounds; {model!r}; "
           f"onnxruntime threads {args.threads}")
+    print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start (and after each run, below)")
     print("per driver frame, its receive to the end of its processing (the loop's p99 in /status):")
-    without, with_page, counters = [], [], {}
+    modes = {"without page": (False, False), "server, no page": (True, False), "with page": (True, True)}
+    runs: dict[str, list] = {mode: [] for mode in modes}
+    counters: dict = {}
     for k in range(args.rounds):
-        ms, _ = _run(args, cfg, model, page=False)
-        without.append(ms)
-        print(_row(f"round {k + 1} without page", ms), flush=True)
-        last = k == args.rounds - 1
-        ms, counters = _run(args, cfg, model, page=True, screenshot=args.screenshot if last else None)
-        with_page.append(ms)
-        print(_row(f"round {k + 1} with page", ms), flush=True)
-    a, b = np.concatenate(without), np.concatenate(with_page)
-    print(_row("all without page", a))
-    print(_row("all with page", b))
+        for mode, (server_on, page) in modes.items():
+            shot = args.screenshot if page and k == args.rounds - 1 else None
+            ms, got = _run(args, cfg, model, server_on=server_on, page=page, screenshot=shot)
+            counters = got if page else counters
+            runs[mode].append(ms)
+            print(_row(f"round {k + 1} {mode}", ms) + f"  load {os.getloadavg()[0]:.1f}", flush=True)
+    every = {mode: np.concatenate(r) for mode, r in runs.items()}
+    for mode, ms in every.items():
+        print(_row(f"all, {mode}", ms))
+    a, b = every["without page"], every["with page"]
     ratio = np.percentile(b, 99) / np.percentile(a, 99)
     print(f"p99 with the page / without: {ratio:.3f} (target <= 1.10: {'met' if ratio <= 1.10 else 'NOT met'})")
     print(f"monitor, last run: {counters.get('updates', 0)} updates, {counters.get('client_dropped', 0)} dropped "

@@ -10,11 +10,11 @@ import time
 from pathlib import Path
 
 import pytest
+from livelaban.drivers.base import open_driver
 from oscpeer import Dump, needs_oscdump
 
 from livelaban.config import Config
 from livelaban.control import Control, ControlListener, LoopTap, parse_udp
-from livelaban.drivers.base import open_driver
 from livelaban.errors import ConfigError
 from livelaban.output.events import Mark, Status
 from livelaban.output.osc import build

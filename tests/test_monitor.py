@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from livelaban.drivers.base import open_driver
 
 from livelaban.config import Config
 from livelaban.control import LoopTap
-from livelaban.drivers.base import open_driver
 from livelaban.errors import ConfigError
 from livelaban.output.events import Boundary, Segment, Status
 from livelaban.output.monitor import MonitorFeed, MonitorServer, parse_listen
