@@ -33,6 +33,7 @@ from livelaban.wiring import chain_factory, load_model
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "replay" / "demo.c3d"
 CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
+OSCSEND = shutil.which("oscsend")
 CHROME_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
@@ -298,7 +299,11 @@ def test_the_page_in_headless_chromium_shows_boundaries_and_status(tmp_path):
     from selenium.webdriver.chrome.options import Options
     from selenium.webdriver.chrome.service import Service
 
-    cmd = Command("run", f"replay:{DEMO}?speed=2", "--monitor", "127.0.0.1:0")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        control_port = s.getsockname()[1]
+    cmd = Command("run", f"replay:{DEMO}?speed=2", "--monitor", "127.0.0.1:0",
+                  "--control", f"udp://127.0.0.1:{control_port}")
     options = Options()
     options.binary_location = CHROMIUM
     for flag in [*CHROME_FLAGS, f"--user-data-dir={tempfile.mkdtemp(dir=tmp_path)}", "--window-size=1200,900"]:
@@ -319,6 +324,13 @@ def test_the_page_in_headless_chromium_shows_boundaries_and_status(tmp_path):
                         r"latency p99 [\d.]+ ms · performers 1", status), status
         assert browser.find_element("id", "conn").text == "live"
         assert browser.find_elements("css selector", "section.performer canvas")  # uPlot drew its chart
+        if OSCSEND is not None:  # a cue from show control reaches the page
+            subprocess.run([OSCSEND, "127.0.0.1", str(control_port), "/livelaban/control/mark", "s", "cue <7>"],
+                           check=True, timeout=10)
+            deadline = time.monotonic() + 10
+            while not browser.find_elements("css selector", "#marks li.mark") and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert browser.find_element("css selector", "#marks li.mark").text.startswith("cue <7> at ")
         shot = tmp_path / "monitor.png"
         browser.save_screenshot(str(shot))
         print(f"\nscreenshot of the monitor page: {shot}")

@@ -14,6 +14,11 @@ function f32(b64) {
   return Array.from(new Float32Array(u8.buffer), (v) => (Number.isNaN(v) ? null : v));
 }
 
+// Replace an element's content only when it changed: an unchanged table costs no layout or paint.
+const shown = new WeakMap();
+function setHTML(el, html) { if (shown.get(el) !== html) { el.innerHTML = html; shown.set(el, html); } }
+function esc(text) { return String(text).replace(/[&<>"]/g, (c) => `&#${c.charCodeAt(0)};`); }
+
 function fmt(x, digits) { return x === null || x === undefined ? "–" : x.toFixed(digits); }
 
 function statusLine(s) {
@@ -59,7 +64,7 @@ function section(id) {
   if (entry) return entry;
   const el = document.createElement("section");
   el.className = "performer"; el.dataset.performer = id;
-  el.innerHTML = `<h2>performer ${id} <small class="now"></small></h2><div class="chart"></div>
+  el.innerHTML = `<h2>performer ${esc(id)} <small class="now"></small></h2><div class="chart"></div>
     <div class="row"><div><h3>Last segments: Effort</h3><div class="segments"></div></div>
     <div><h3>Boundaries</h3><table class="boundaries"><thead><tr><th>status</th><th>frame</th><th>t (s)</th>
     <th>strength</th><th>lag (s)</th></tr></thead><tbody></tbody></table></div></div>`;
@@ -99,10 +104,10 @@ function showPerformer(p, windowS) {
   entry.el.querySelector(".now").textContent = p.now_s === null ? "" : `now ${now.toFixed(1)} s`;
   const h = p.hist;
   if (h) entry.plot.setData([Array.from({ length: h.n }, (_, k) => h.t0_s + k * h.dt_s), f32(h.votes), f32(h.upper), f32(h.lower)]);
-  entry.el.querySelector(".segments").innerHTML = p.segments.slice(-6).reverse().map(effortBars).join("");
-  entry.el.querySelector("table.boundaries tbody").innerHTML = p.boundaries.slice(-12).reverse().map((b) =>
+  setHTML(entry.el.querySelector(".segments"), p.segments.slice(-6).reverse().map(effortBars).join(""));
+  setHTML(entry.el.querySelector("table.boundaries tbody"), p.boundaries.slice(-12).reverse().map((b) =>
     `<tr class="boundary ${b.status}"><td>${b.status}</td><td>${b.frame}</td><td>${b.t_s.toFixed(2)}</td>` +
-    `<td>${b.strength.toFixed(1)}</td><td>${((b.decided_at - b.frame) / (p.rate_hz || 30)).toFixed(2)}</td></tr>`).join("");
+    `<td>${b.strength.toFixed(1)}</td><td>${((b.decided_at - b.frame) / (p.rate_hz || 30)).toFixed(2)}</td></tr>`).join(""));
 }
 
 function show(s) {
@@ -110,8 +115,8 @@ function show(s) {
   marks = s.marks || [];
   statusLine(s);
   for (const p of s.performers) showPerformer(p, s.window_s);
-  document.getElementById("marks").innerHTML = marks.slice(-10).reverse().map((m) =>
-    `<li class="mark">${m.name.replace(/[<&]/g, "")} at ${m.t_s === null ? "–" : m.t_s.toFixed(2) + " s"}</li>`).join("");
+  setHTML(document.getElementById("marks"), marks.slice(-10).reverse().map((m) =>
+    `<li class="mark">${esc(m.name)} at ${m.t_s === null ? "–" : m.t_s.toFixed(2) + " s"}</li>`).join(""));
 }
 
 function connect(delayMs) {
