@@ -88,6 +88,7 @@ class _LiveTools:
         def log(message: str) -> None:
             print(f"livelaban: {message}", file=sys.stderr, flush=True)
 
+        self.log = log
         self.sinks: list = []
         self.feed = self.server = self.control = self.listener = None
         if args.control:
@@ -166,7 +167,7 @@ def _cmd_run(args: argparse.Namespace, *, hold: bool = False) -> int:
 
     with _cpu_latency(max_us), open_driver(url) as driver:
         tools = _LiveTools(args, cfg.osc.prefix)
-        tap = LoopTap(driver)
+        tap = LoopTap(driver, log=tools.log)
         pipe = Pipeline(tap, chain_factory(cfg, model), sinks + tools.sinks,
                         status_interval_s=cfg.osc.status_interval_s)
         tools.attach(pipe, tap)

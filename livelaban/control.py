@@ -56,16 +56,21 @@ class LoopTap:
     """A driver as the loop sees it, with hooks run in the loop's thread before every read, and a pause.
 
     It passes `read`, `streams`, `counters` and `close` through; while `paused`, a frame read is dropped
-    (counted in ``tap_counters["paused_frames"]``) and `read` returns None, as a silent source would.
+    (counted in ``tap_counters["paused_frames"]``) and `read` returns None, as a silent source would. A hook
+    that raises is a monitor's or a controller's bug, not the show's: it is counted in ``hook_errors``, its
+    first message of each kind logged, and the loop goes on.
     """
 
-    def __init__(self, driver, hooks: list[Callable[[], None]] | None = None) -> None:
+    def __init__(self, driver, hooks: list[Callable[[], None]] | None = None, *,
+                 log: Callable[[str], None] = lambda message: None) -> None:
         self.driver = driver
         self.hooks = list(hooks or [])
+        self.log = log
         self.paused = False
         self.last_t_s = math.nan  # source time of the newest frame read
         self.n_read = 0
-        self.tap_counters = {"paused_frames": 0}
+        self.tap_counters = {"paused_frames": 0, "hook_errors": 0}
+        self._said: set[str] = set()
 
     @property
     def streams(self):
@@ -77,7 +82,14 @@ class LoopTap:
 
     def read(self, timeout_s: float | None = None):
         for hook in self.hooks:
-            hook()
+            try:
+                hook()
+            except Exception as exc:  # noqa: BLE001 — see the class docstring
+                self.tap_counters["hook_errors"] += 1
+                said = f"{getattr(hook, '__qualname__', hook)}: {type(exc).__name__}"
+                if said not in self._said:
+                    self._said.add(said)
+                    self.log(f"skipped: {said}: {exc} (further ones counted in hook_errors)")
         frame = self.driver.read(timeout_s)
         if frame is None:
             return None

@@ -251,3 +251,16 @@ def test_run_control_end_to_end(tmp_path):
 
 def boundaries_printed(out: str) -> int:
     return sum(1 for ln in out.splitlines() if ln.startswith("boundary"))
+
+
+def test_a_hook_that_raises_is_counted_and_the_loop_goes_on():
+    logged = []
+
+    def broken():
+        raise KeyError("oops")
+
+    with open_driver(f"replay:{DEMO}?speed=0&end_s=1") as driver:
+        tap = LoopTap(driver, [broken], log=logged.append)
+        frames = [tap.read(0.1) for _ in range(5)]
+    assert all(f is not None for f in frames) and [f.index for f in frames] == list(range(5))
+    assert tap.tap_counters["hook_errors"] == 5 and len(logged) == 1 and "KeyError" in logged[0]
