@@ -75,9 +75,9 @@ class MonitorServer:
 
     def stop(self) -> None:
         """Send the last snapshot, close the pages' sockets and end the thread."""
-        if self._loop is not None and self._stopping is not None:
+        if self._thread.is_alive() and self._loop is not None and self._stopping is not None:
             self._loop.call_soon_threadsafe(self._stopping.set)
-        self._thread.join(timeout=5.0)
+            self._thread.join(timeout=5.0)
         self._sock.close()
 
     def _run(self) -> None:
