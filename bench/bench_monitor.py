@@ -63,24 +63,69 @@ def _run(args, cfg, model, *, server_on: bool, page: bool,
             pipe = Pipeline(tap, chain_factory(cfg, model), sinks, status_interval_s=1.0)
             if feed is not None:
                 feed.attach(pipe, tap)
+            marks, t0 = _cpu_marks(server, browser), time.monotonic()
             pipe.run()
+            cpu = {k: v1 - v0 for (k, v0), v1 in zip(marks.items(), _cpu_marks(server, browser).values())}
+            cpu.update(wall_s=time.monotonic() - t0, frames=pipe.counters["frames"])
         if server_on:
             feed.tick(force=True)
             time.sleep(1.0)  # the server's next update reaches the page
             if screenshot:
                 browser.save_screenshot(screenshot)
-            counters = {**server.counters, "replaced": feed.counters["dropped"]}
+            counters.update(server.counters, replaced=feed.counters["dropped"])
     finally:
         if browser is not None:
             browser.quit()
         if server is not None:
             server.stop()
-    return np.asarray(pipe.latencies_ms), counters
+    return np.asarray(pipe.latencies_ms), counters | {"cpu": cpu}
+
+
+def _tree_cpu_s(root: int) -> float:
+    """CPU seconds (user + system) of process `root` and its descendants so far (Linux /proc)."""
+    children: dict[int, list[int]] = {}
+    times: dict[int, float] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(entry))
+        times[int(entry)] = (int(fields[11]) + int(fields[12])) / tick
+    total, todo = 0.0, [root]
+    while todo:
+        pid = todo.pop()
+        total += times.get(pid, 0.0)
+        todo += children.get(pid, [])
+    return total
+
+
+def _cpu_marks(server, browser) -> dict[str, float]:
+    """CPU seconds so far of the loop's thread (this one), the server's thread and the browser's processes."""
+    marks = {"loop": time.thread_time()}
+    if server is not None:
+        marks["server"] = time.clock_gettime(time.pthread_getcpuclockid(server._thread.ident))
+    if browser is not None:
+        marks["browser"] = _tree_cpu_s(browser.service.process.pid)
+    return marks
 
 
 def _row(label: str, ms: np.ndarray) -> str:
-    return (f"  {label:<22} p50 {np.percentile(ms, 50):6.2f}  p99 {np.percentile(ms, 99):6.2f}  "
+    return (f"  {label:<26} p50 {np.percentile(ms, 50):6.2f}  p99 {np.percentile(ms, 99):6.2f}  "
             f"max {ms.max():7.2f} ms  ({ms.size} frames)")
+
+
+def _cpu_row(cpu: dict) -> str:
+    per_frame = cpu["loop"] / max(1, cpu["frames"]) * 1e3
+    text = f"  loop thread CPU {per_frame:.3f} ms/frame"
+    for part in ("server", "browser"):
+        if part in cpu:
+            text += f", {part} {cpu[part] / cpu['wall_s'] * 100:.1f} % of a core"
+    return text
 
 
 def compare(args) -> int:
@@ -98,6 +143,7 @@ def compare(args) -> int:
     print("per driver frame, its receive to the end of its processing (the loop's p99 in /status):")
     modes = {"without page": (False, False), "server, no page": (True, False), "with page": (True, True)}
     runs: dict[str, list] = {mode: [] for mode in modes}
+    cpus: dict[str, list] = {mode: [] for mode in modes}
     counters: dict = {}
     for k in range(args.rounds):
         for mode, (server_on, page) in modes.items():
@@ -105,10 +151,13 @@ def compare(args) -> int:
             ms, got = _run(args, cfg, model, server_on=server_on, page=page, screenshot=shot)
             counters = got if page else counters
             runs[mode].append(ms)
+            cpus[mode].append(got["cpu"])
             print(_row(f"round {k + 1} {mode}", ms) + f"  load {os.getloadavg()[0]:.1f}", flush=True)
+            print(_cpu_row(got["cpu"]), flush=True)
     every = {mode: np.concatenate(r) for mode, r in runs.items()}
     for mode, ms in every.items():
         print(_row(f"all, {mode}", ms))
+        print(_cpu_row({k: sum(c[k] for c in cpus[mode]) for k in cpus[mode][0]}))
     a, b = every["without page"], every["with page"]
     ratio = np.percentile(b, 99) / np.percentile(a, 99)
     print(f"p99 with the page / without: {ratio:.3f} (target <= 1.10: {'met' if ratio <= 1.10 else 'NOT met'})")
