@@ -72,7 +72,7 @@ def _run(args, cfg, model, *, server_on: bool, page: bool,
             time.sleep(1.0)  # the server's next update reaches the page
             if screenshot:
                 browser.save_screenshot(screenshot)
-            counters.update(server.counters, replaced=feed.counters["dropped"])
+            counters.update(server.counters, replaced=feed.counters["dropped"], snapshot=feed.snapshot())
     finally:
         if browser is not None:
             browser.quit()
@@ -163,6 +163,29 @@ def compare(args) -> int:
     print(f"p99 with the page / without: {ratio:.3f} (target <= 1.10: {'met' if ratio <= 1.10 else 'NOT met'})")
     print(f"monitor, last run: {counters.get('updates', 0)} updates, {counters.get('client_dropped', 0)} dropped "
           f"for a slow page, {counters.get('replaced', 0)} snapshots replaced before the server took them")
+    _encoding(counters["snapshot"])
     if args.screenshot:
         print(f"wrote {args.screenshot}")
     return 0
+
+
+def _encoding(snap: dict) -> None:
+    """The server's encoding of the last run's final state, per update: as it runs (`StateText`, each event
+    encoded once) and encoding every event again (`json.dumps(render(...))`)."""
+    import json
+
+    from livelaban.output.monitor.state import StateText, render
+
+    def per_call_ms(fn, n: int = 50) -> float:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        return (time.perf_counter() - t0) / n * 1e3
+
+    text = StateText()
+    size = len(text.text(snap))
+    cached = per_call_ms(lambda: text.text(snap))
+    fresh = per_call_ms(lambda: json.dumps(render(snap), allow_nan=False))
+    n = sum(len(p["boundaries"]) + len(p["segments"]) for p in snap["events"].values())
+    print(f"state encoding per update ({size} characters, {n} events): {cached:.2f} ms as served "
+          f"(events encoded once), {fresh:.2f} ms encoding every event again")
