@@ -64,7 +64,8 @@ def _run(args, cfg, model, *, server_on: bool, page: bool,
             if feed is not None:
                 feed.attach(pipe, tap)
             marks, t0 = _cpu_marks(server, browser), time.monotonic()
-            pipe.run()
+            for _ in pipe.run():  # the sinks have the events
+                pass
             cpu = {k: v1 - v0 for (k, v0), v1 in zip(marks.items(), _cpu_marks(server, browser).values())}
             cpu.update(wall_s=time.monotonic() - t0, frames=pipe.counters["frames"])
         if server_on:

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from livelaban import __version__
+from livelaban.config import ResampleConfig  # the one source of the defaults
 from livelaban.errors import LivelabanError
 
 
@@ -74,7 +76,7 @@ def _segment_run(args: argparse.Namespace, *, keep_trace: bool = False):
     with open_driver(_source_url(args.file, speed0=True)) as driver:
         pipe = Pipeline(driver, chain_factory(cfg, model, keep_trace=keep_trace), [], status_interval_s=1e9,
                         strict=True)
-        events = pipe.run()
+        events = list(pipe.run())
     return pipe, events, cfg
 
 
@@ -145,26 +147,26 @@ def _cmd_replay_view(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace, *, hold: bool = False) -> int:
     import signal
 
+    from livelaban.control import LoopTap
     from livelaban.drivers.base import open_driver
     from livelaban.output.osc import OscSink
     from livelaban.output.printing import PrintSink, status_line
     from livelaban.pipeline import Pipeline
+    from livelaban.stage import Sink
     from livelaban.wiring import chain_factory, load_model, resolve_url
 
     cfg, base = _settings(args)
     url = resolve_url(args.url or cfg.source.url, base)
     model = load_model(cfg)
     targets = args.osc or cfg.osc.targets
-    sinks = [PrintSink(rate_hz=cfg.resample.rate_hz)]
+    sinks: list[Sink] = [PrintSink(rate_hz=cfg.resample.rate_hz)]
     osc = OscSink(targets, prefix=cfg.osc.prefix) if targets else None
     if osc is not None:
         sinks.insert(0, osc)
-    print(f"livelaban: {url} -> OSC {', '.join(targets) or '(none)'}; model {model!r}", file=sys.stderr)
+    print(f"livelaban: {url} -> OSC {', '.join(targets) or '(none)'}; model {model.describe()}", file=sys.stderr)
     max_us = cfg.source.cpu_latency_us
     if args.cpu_latency_us is not None:  # the command line decides; a negative bound there means none
         max_us = args.cpu_latency_us if args.cpu_latency_us >= 0 else None
-    from livelaban.control import LoopTap
-
     with _cpu_latency(max_us), open_driver(url) as driver:
         tools = _LiveTools(args, cfg.osc.prefix)
         tap = LoopTap(driver, log=tools.log)
@@ -182,7 +184,8 @@ def _cmd_run(args: argparse.Namespace, *, hold: bool = False) -> int:
             shown[0] = len(pipe.errors)
 
         try:
-            pipe.run(duration_s=args.duration_s, on_status=on_status)
+            for _ in pipe.run(duration_s=args.duration_s, on_status=on_status):
+                pass  # the sinks have every event; nothing is kept
             tools.ended(hold and not pipe.stopped)
         finally:
             tools.close()
@@ -237,7 +240,7 @@ def _cmd_segment(args: argparse.Namespace) -> int:
     return 0
 
 
-def read_truth(path: str, *, rate_hz: float = 30.0) -> list[int]:
+def read_truth(path: str, *, rate_hz: float = ResampleConfig.rate_hz) -> list[int]:
     """True boundaries from a CSV with a `frame` column (model frames) or a `t_s` column (seconds)."""
     import csv
 
@@ -323,19 +326,104 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stop_on_signals(signums) -> tuple[list[bool], dict]:
+    """Handlers that set a flag (the loops end at their next poll and write what they hold), and the previous ones."""
+    import signal
+
+    flag = [False]
+
+    def handler(signum, frame) -> None:
+        flag[0] = True
+
+    previous = {sig: signal.signal(sig, handler) for sig in signums}
+    return flag, previous
+
+
+def _restore_signals(previous: dict) -> None:
+    import signal
+
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
+
+
 def _cmd_record(args: argparse.Namespace) -> int:
+    import signal
+
     from livelaban.drivers.base import open_driver
     from livelaban.drivers.formats.c3d import write_c3d
-    from livelaban.drivers.replay import record_stream
+    from livelaban.drivers.journal import JournalWriter, journal_path
+    from livelaban.drivers.record import record_stream
 
-    with _cpu_latency(args.cpu_latency_us), open_driver(args.url) as driver:
-        rec = record_stream(driver, performer=args.performer, duration_s=args.duration_s, n_frames=args.frames)
-    write_c3d(args.output, rec)
+    if args.recover is not None:
+        return _recover(args)
+    if args.url is None or args.output is None:
+        raise LivelabanError("record: give a driver URL and the .c3d to write (or --recover PATH)")
+    journal = Path(args.journal) if args.journal else journal_path(args.output)
+    # Ctrl-C, a service manager's SIGTERM and a closed terminal's SIGHUP all end the take the same way: the
+    # loop stops at its next poll and the C3D is written from what was received.
+    signums = [signal.SIGINT, signal.SIGTERM] + ([signal.SIGHUP] if hasattr(signal, "SIGHUP") else [])  # no HUP on Windows
+    stopped, previous = _stop_on_signals(signums)
+    try:
+        with _cpu_latency(args.cpu_latency_us), open_driver(args.url) as driver, JournalWriter(journal) as jw:
+            try:
+                rec = record_stream(driver, performer=args.performer, duration_s=args.duration_s,
+                                    n_frames=args.frames, journal=jw, stop=lambda: stopped[0])
+            except LivelabanError:
+                if jw.frames == 0:  # nothing was kept: no journal to leave behind
+                    jw.close()
+                    journal.unlink(missing_ok=True)
+                raise
+    finally:
+        _restore_signals(previous)
+    _write_take(write_c3d, args.output, rec, journal)
+    journal.unlink()
+    how = " (stopped by a signal)" if stopped[0] else ""
     print(
         f"recorded {rec.meta['n_recorded']} frames of {rec.meta['performer']!r} ({rec.meta['n_gaps']} dropped, "
-        f"kept as gaps) at {rec.rate_hz:g} Hz to {args.output}",
+        f"kept as gaps) at {rec.rate_hz:g} Hz to {args.output}{how}",
         file=sys.stderr,
     )
+    return 0
+
+
+def _write_take(write_c3d, output, rec, journal: Path) -> None:
+    """Write the C3D and fsync it, so that the journal can go; a failure (a full disk, a missing directory) is a
+    clear error that leaves the journal where it is. ezc3d reports no failed write, so the file is checked: it
+    must exist and hold at least the points' data (four float32 a marker a frame)."""
+    import os
+
+    problem = None
+    try:
+        write_c3d(output, rec)
+        size = Path(output).stat().st_size
+        if size < 16 * rec.positions.shape[0] * rec.positions.shape[1]:
+            problem = f"the file holds {size} bytes, too few for {rec.positions.shape[0]} frames"
+        else:
+            fd = os.open(output, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+    except OSError as exc:
+        problem = exc.strerror or str(exc)
+    if problem is not None:
+        raise LivelabanError(
+            f"record: cannot write {output}: {problem}; the take ({rec.meta['n_recorded']} frames) is kept in the "
+            f"journal {journal} (`livelaban record --recover {journal}` writes it)"
+        )
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from livelaban.drivers.formats.c3d import write_c3d
+    from livelaban.drivers.record import recover, recover_paths
+
+    journal, output = recover_paths(args.recover, args.output or args.url)
+    rec = recover(journal)
+    _write_take(write_c3d, output, rec, journal)
+    journal.unlink()
+    torn = f"; {rec.meta['torn_bytes']} bytes of a record cut short dropped" if rec.meta["torn_bytes"] else ""
+    print(f"recovered {rec.meta['n_recorded']} frames of {rec.meta['performer']!r} ({rec.meta['n_gaps']} dropped, "
+          f"kept as gaps) at {rec.rate_hz:g} Hz from {journal} to {output}{torn}", file=sys.stderr)
     return 0
 
 
@@ -348,7 +436,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import livelaban
     from livelaban.train.pipeline import train
 
-    out = Path(args.output) if args.output else Path(livelaban.__file__).parent / "models" / "effort.onnx"
+    shipped = (Path(livelaban.__file__).parent / "models" / "effort.onnx").resolve()
+    out = Path(args.output) if args.output else Path("effort-quick.onnx" if args.quick else "effort.onnx")
+    if out.resolve() == shipped and not args.force:
+        print(f"livelaban train: {out} is the model shipped in the package; every `run` would use the new one. "
+              "Add --force to replace it.", file=sys.stderr)
+        return 2
     report = Path(args.report) if args.report else out.with_name(f"{out.stem}-report.json")
     bar = tqdm(total=1, desc="train", unit="step", file=sys.stderr)
 
@@ -426,9 +519,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="settings file")
     p.set_defaults(func=_cmd_plot)
 
-    p = sub.add_parser("record", help="write any driver's stream (one performer) to a C3D file")
-    p.add_argument("url", help="driver URL, e.g. natnet://239.255.42.99:1511 or replay:take.trc?speed=0")
-    p.add_argument("output", help="the .c3d file to write")
+    p = sub.add_parser("record", help="write any driver's stream (one performer) to a C3D file, journaled as it comes")
+    p.add_argument("url", nargs="?", help="driver URL, e.g. natnet://239.255.42.99:1511 or replay:take.trc?speed=0")
+    p.add_argument("output", nargs="?", help="the .c3d file to write")
+    p.add_argument("--journal", metavar="PATH", help="where frames are journaled as they arrive (default: OUTPUT.journal)")
+    p.add_argument("--recover", metavar="PATH",
+                   help="write the C3D a journal holds (PATH: the journal, or the output it was kept for) after a "
+                        "kill or a crash; an optional second argument names the .c3d")
     p.add_argument("--duration-s", type=float, help="stop after this many seconds of wall clock")
     p.add_argument("--frames", type=int, help="stop after this many frames")
     p.add_argument("--performer", help="the performer to record (needed when the stream has several)")
@@ -439,7 +536,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train the Effort model from the generated corpus and export it (ONNX)")
     p.add_argument("--seed", type=int, default=0, help="corpus and training seed (the shipped model: 0)")
     p.add_argument("--quick", action="store_true", help="a small run (fewer performers and variants, < 1 min)")
-    p.add_argument("-o", "--output", help="the .onnx to write (default: the shipped livelaban/models/effort.onnx)")
+    p.add_argument("-o", "--output", help="the .onnx to write (default: ./effort.onnx, ./effort-quick.onnx with --quick); "
+                   "use it with model.path or --config")
+    p.add_argument("--force", action="store_true", help="allow writing over the model shipped in the package")
     p.add_argument("--report", help="the report JSON (default: <output stem>-report.json beside it)")
     p.set_defaults(func=_cmd_train)
     return parser

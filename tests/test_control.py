@@ -152,7 +152,7 @@ def test_ping_is_answered_with_pong_and_status(rig):
         (addr, tags, values), = dump.messages(1)
         assert (addr, tags) == ("/livelaban/control/pong", "fiiiifiii")
         assert values[-2:] == ["0", "0"]  # valid_mask 0: no fps or latency yet; not paused
-        pipe.run(max_frames=300)  # the loop itself, with its status every 0.05 s
+        list(pipe.run(max_frames=300))  # the loop itself, with its status every 0.05 s
         status = [e for e in sink.events if isinstance(e, Status)][-1]
         oscsend(listener.address[1], "/livelaban/control/pause")
         _sent(listener, 2)

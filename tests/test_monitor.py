@@ -105,7 +105,7 @@ def demo_run():
                     status_interval_s=0.5)
     feed.attach(pipe, tap)
     with driver:
-        pipe.run()
+        list(pipe.run())
     feed.tick(force=True)  # the events of the final flush
     return {"cfg": cfg, "pipe": pipe, "feed": feed, "events": sink.events, "snap": feed.take()}
 

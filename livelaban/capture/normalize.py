@@ -28,16 +28,16 @@ import math
 import numpy as np
 
 from livelaban.capture.frame import UP_AXES
-from livelaban.errors import BadFrame, ConfigError
+from livelaban.config import NormalizeConfig  # the one source of the defaults
+from livelaban.errors import BadFrame
+from livelaban.params import check_choice, check_int
 
 _MIN_LATERAL_M = 1e-6  # a shoulder closer to the vertical through the sternum gives no heading
 
 
 def _check(up_axis: str, scale_frames: int) -> int:
-    if up_axis not in UP_AXES:
-        raise ConfigError(f"up_axis must be one of {UP_AXES} (resolve 'auto' from the stream), got {up_axis!r}")
-    if isinstance(scale_frames, bool) or not isinstance(scale_frames, int) or scale_frames < 1:
-        raise ConfigError(f"scale_frames must be an int >= 1, got {scale_frames!r}")
+    check_choice("up_axis", up_axis, UP_AXES)  # 'auto' is resolved from the stream before
+    check_int("scale_frames", scale_frames, low=1)
     return UP_AXES.index(up_axis)
 
 
@@ -76,11 +76,11 @@ class Normalizer:
     Examples:
         >>> pts = np.array([[0.3, 0.0, 1.0], [0.3, 0.0, 1.3], [0.3, 0.0, 1.6], [0.0, 0.0, 1.5],
         ...                 [0.3, 0.0, 1.3]], dtype=np.float32)  # arm hanging, Z-up, facing +y
-        >>> [round(float(v), 3) for v in Normalizer(up_axis="z").process(pts)[0]]  # wrist: right, below
+        >>> [round(float(v), 3) for v in Normalizer(up_axis="z").apply(pts)[0]]  # wrist: right, below
         [0.5, -0.833, 0.0]
     """
 
-    def __init__(self, *, up_axis: str = "z", scale_frames: int = 30, mirror: bool = False) -> None:
+    def __init__(self, *, up_axis: str = "z", scale_frames: int = NormalizeConfig.scale_frames, mirror: bool = False) -> None:
         self._up = _check(up_axis, scale_frames)
         self.up_axis, self.scale_frames, self.mirror = up_axis, scale_frames, bool(mirror)
         self.reset()
@@ -99,7 +99,17 @@ class Normalizer:
         """The current unit in source metres (the mean arm length), NaN before the first valid frame."""
         return self._sum[3] / self._n if self._n else math.nan
 
-    def process(self, points: np.ndarray) -> np.ndarray:
+    lag = 0  # causal: a frame is normalised with the estimates up to and including it
+
+    def process(self, points: np.ndarray, /) -> list[np.ndarray]:
+        """The stage: `[self.apply(points)]`."""
+        return [self.apply(points)]
+
+    def flush(self) -> list[np.ndarray]:
+        """Nothing is held: every frame comes out as it goes in."""
+        return []
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
         """Normalise one frame of `[5, 3]` model points (MODEL_POINTS order) with the estimates so far."""
         if getattr(points, "shape", None) != (5, 3):
             raise BadFrame(f"normalizer: points must be [5, 3], got {getattr(points, 'shape', type(points))}")
@@ -138,7 +148,7 @@ def _basis_from_sums(
 
 
 def normalize_offline(
-    points: np.ndarray, *, up_axis: str = "z", scale_frames: int = 30, mirror: bool = False
+    points: np.ndarray, *, up_axis: str = "z", scale_frames: int = NormalizeConfig.scale_frames, mirror: bool = False
 ) -> np.ndarray:
     """Whole-take reference of `Normalizer`: `[n, 5, 3]` → `[n, 5, 3]` float32, windows taken directly."""
     up = _check(up_axis, scale_frames)

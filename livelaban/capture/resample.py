@@ -30,7 +30,9 @@ from collections import deque
 
 import numpy as np
 
-from livelaban.errors import BadFrame, ConfigError
+from livelaban.config import ResampleConfig as _RC  # the one source of the defaults
+from livelaban.errors import BadFrame
+from livelaban.params import check_number
 
 _JITTER_PERIODS = 1.25  # bridge span = max_gap_s + this many source periods
 _MAX_JUMP_S = 3600.0  # a larger forward jump in source time is refused (a clock reset, not a gap)
@@ -42,11 +44,9 @@ def bridge_span_s(max_gap_s: float, source_rate_hz: float) -> float:
 
 
 def _check_rates(source_rate_hz: float, rate_hz: float, max_gap_s: float) -> None:
-    for name, value in (("source_rate_hz", source_rate_hz), ("rate_hz", rate_hz)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 < value < math.inf):
-            raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
-    if isinstance(max_gap_s, bool) or not isinstance(max_gap_s, (int, float)) or not (0 <= max_gap_s < math.inf):
-        raise ConfigError(f"max_gap_s must be a finite number >= 0, got {max_gap_s!r}")
+    check_number("source_rate_hz", source_rate_hz, low=0.0, strict_low=True)
+    check_number("rate_hz", rate_hz, low=0.0, strict_low=True)
+    check_number("max_gap_s", max_gap_s, low=0.0)
 
 
 class Resampler:
@@ -57,19 +57,20 @@ class Resampler:
         rate_hz: the model rate.
         max_gap_s: longest run of missing samples of a point that is bridged.
 
-    `process(t_s, points)` returns ``[(k, points[5, 3] float32), ...]``, usually zero or one item (several
+    `process((t_s, points))` returns ``[(k, points[5, 3] float32), ...]``, usually zero or one item (several
     when the source is slower than the model or a gap ends). `flush()` ends the stream. `lag` is public.
 
     Examples:
         >>> r = Resampler(source_rate_hz=60.0)
         >>> p = np.zeros((5, 3), dtype=np.float32)
-        >>> [k for i in range(5) for k, _ in r.process(i / 60.0, p + i)]
+        >>> [k for i in range(5) for k, _ in r.process((i / 60.0, p + i))]
         [0, 1, 2]
         >>> r.lag
         7
     """
 
-    def __init__(self, *, source_rate_hz: float, rate_hz: float = 30.0, max_gap_s: float = 0.2) -> None:
+    def __init__(self, *, source_rate_hz: float, rate_hz: float = _RC.rate_hz,
+                 max_gap_s: float = _RC.max_gap_s) -> None:
         _check_rates(source_rate_hz, rate_hz, max_gap_s)
         self.source_rate_hz = float(source_rate_hz)
         self.rate_hz = float(rate_hz)
@@ -91,8 +92,9 @@ class Resampler:
         """Source time of model frame k (NaN before the first frame)."""
         return math.nan if self._t0 is None else self._t0 + k / self.rate_hz
 
-    def process(self, t_s: float, points: np.ndarray) -> list[tuple[int, np.ndarray]]:
-        """Take one source frame (time in seconds, `[5, 3]` points) and return the model frames now complete."""
+    def process(self, sample: tuple[float, np.ndarray], /) -> list[tuple[int, np.ndarray]]:
+        """Take one source frame ``(t_s, points[5, 3])`` and return the model frames now complete."""
+        t_s, points = sample
         t = float(t_s)
         if not math.isfinite(t) or (self._t0 is not None and not self._t_prev < t <= self._t_prev + _MAX_JUMP_S):
             raise BadFrame(
@@ -121,7 +123,7 @@ class Resampler:
             self._last_t.fill(t)
             self._last_p = p  # p is this call's own copy
         else:
-            valid = ~np.isnan(p).any(axis=1)
+            valid: np.ndarray = np.asarray(~np.isnan(p).any(axis=1))
             for item in self._pending:  # frames opened earlier, waiting for points inside a gap
                 self._resolve(item, t, p, valid)
             while True:
@@ -182,8 +184,8 @@ def resample_offline(
     times_s: np.ndarray,
     points: np.ndarray,
     *,
-    rate_hz: float = 30.0,
-    max_gap_s: float = 0.2,
+    rate_hz: float = _RC.rate_hz,
+    max_gap_s: float = _RC.max_gap_s,
     source_rate_hz: float | None = None,
 ) -> np.ndarray:
     """Whole-take reference of `Resampler`: `[n]` times and `[n, 5, 3]` points → `[m, 5, 3]` float32.

@@ -77,3 +77,7 @@ class Mark:
     name: str
     t_s: float
     frames: int
+
+
+Event = Boundary | Segment | Status | Mark
+"""Everything a segmenter or the loop sends to the sinks."""

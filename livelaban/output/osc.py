@@ -32,10 +32,12 @@ from urllib.parse import parse_qsl, urlsplit
 from pythonosc import slip
 from pythonosc.osc_message_builder import OscMessageBuilder
 
+from livelaban.config import OscConfig  # the one source of the defaults
 from livelaban.errors import ConfigError, LivelabanError
 from livelaban.output.events import FACTORS, Boundary, Mark, Segment, Status
+from livelaban.params import check_int, check_number
 
-DEFAULT_PREFIX = "/livelaban"
+DEFAULT_PREFIX = OscConfig.prefix
 BOUNDARY_STATUSES = ("provisional", "final", "retracted")
 STATUS_FPS_VALID, STATUS_LATENCY_VALID = 1, 2  # bits of the status message's valid_mask
 _INT32 = (-(2**31), 2**31 - 1)
@@ -173,6 +175,7 @@ class _UdpTarget:
     """A connected, non-blocking UDP socket; connecting lets Linux report ICMP port-unreachable."""
 
     def __init__(self, url: str, host: str, port: int) -> None:
+        self._addr: tuple
         try:
             family, _, _, _, self._addr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
         except socket.gaierror as exc:
@@ -383,10 +386,8 @@ class OscSink:
         self.prefix = check_prefix(prefix)
         if isinstance(targets, str):
             raise ConfigError(f"osc.targets: expected a list of target URLs, got the string {targets!r}")
-        if isinstance(queue_size, bool) or not isinstance(queue_size, int) or queue_size < 1:
-            raise ConfigError(f"osc queue_size: expected an int >= 1, got {queue_size!r}")
-        if not max_backoff_s >= _MIN_BACKOFF_S:
-            raise ConfigError(f"osc max_backoff_s: expected >= {_MIN_BACKOFF_S}, got {max_backoff_s!r}")
+        check_int("osc queue_size", queue_size, low=1)
+        check_number("osc max_backoff_s", max_backoff_s, low=_MIN_BACKOFF_S)
         parsed = [parse_target(url) for url in targets]
         if len(set(targets)) != len(targets):
             raise ConfigError(f"osc.targets: a target is listed twice in {targets!r}")

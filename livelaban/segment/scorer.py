@@ -23,6 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from livelaban.config import ScorerConfig as _SC  # the one source of the defaults
+from livelaban.errors import ConfigError, InvariantError
+
 VOTES = ("hard", "soft")
 
 
@@ -77,24 +80,24 @@ class IncrementalScorer:
         ...         out = np.zeros((len(X), 4, 3), np.float32); out[:, :, 1] = len(self.shifts); return out
         >>> sc = IncrementalScorer(model=Mean(), min_len=3, max_len=4)
         >>> rows = np.zeros((sc.n_lengths, 1), np.float32)
-        >>> [len(sc.process(t, rows).votes) for t in range(8)]
+        >>> [len(sc.score(t, rows).votes) for t in range(8)]
         [0, 0, 0, 0, 0, 2, 4, 4]
     """
 
-    def __init__(self, *, model, min_len: int = 20, max_len: int = 100, vote: str = "hard",
-                 confidence: float = 0.5) -> None:
+    def __init__(self, *, model, min_len: int = _SC.min_len, max_len: int = _SC.max_len, vote: str = _SC.vote,
+                 confidence: float = _SC.confidence) -> None:
         shifts = np.asarray(model.shifts, dtype=np.int64)
         if shifts.ndim != 2 or shifts.shape[1] != 2 or len(shifts) == 0:
-            raise ValueError(f"model.shifts must be [N, 2], got shape {shifts.shape}")
+            raise ConfigError(f"model.shifts must be [N, 2], got shape {shifts.shape}")
         m = int(np.abs(shifts).max())
         if not 1 <= min_len <= max_len:
-            raise ValueError(f"need 1 <= min_len <= max_len, got {min_len!r}, {max_len!r}")
+            raise ConfigError(f"need 1 <= min_len <= max_len, got {min_len!r}, {max_len!r}")
         if min_len - 2 * m < 1:
-            raise ValueError(f"min_len {min_len} too short for boundary shifts of ±{m} frames")
+            raise ConfigError(f"min_len {min_len} too short for boundary shifts of ±{m} frames")
         if vote not in VOTES:
-            raise ValueError(f"vote must be one of {VOTES}, got {vote!r}")
+            raise ConfigError(f"vote must be one of {VOTES}, got {vote!r}")
         if not 0.0 <= confidence <= 1.0:
-            raise ValueError(f"confidence must be in [0, 1], got {confidence!r}")
+            raise ConfigError(f"confidence must be in [0, 1], got {confidence!r}")
         self.model, self.shifts, self.max_shift = model, shifts, m
         self.prepares = _prepares(model)
         self.per_variant = self.prepares and bool(getattr(model, "per_variant", False))
@@ -128,12 +131,30 @@ class IncrementalScorer:
         self.n_rated = 0
         self.n_skipped = 0
 
-    def process(self, end: int, rows: np.ndarray) -> ScoredFrame:
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_flat"] = None  # a view of _cache: pickled, it would come back as a stale copy
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self._cache is not None:
+            self._flat = self._cache.reshape(-1, self._cache.shape[-1])
+
+    def process(self, item: tuple[int, np.ndarray], /) -> list[ScoredFrame]:
+        """The stage: `[self.score(end, rows)]` for the feature stream's ``(end, rows)``."""
+        return [self.score(*item)]
+
+    def flush(self) -> list[ScoredFrame]:
+        """The last `lag` ends need the feature rows of ends after them (the boundary shifts): never rated."""
+        return []
+
+    def score(self, end: int, rows: np.ndarray) -> ScoredFrame:
         """Store the features of the segments ending at `end`; rate the segments ending at `end - lag`."""
         if rows.ndim != 2 or rows.shape[0] != self.n_lengths:
-            raise ValueError(f"rows must be [{self.n_lengths}, F], got shape {rows.shape}")
+            raise InvariantError(f"rows must be [{self.n_lengths}, F], got shape {rows.shape}")
         if self._next_end is not None and end != self._next_end:
-            raise ValueError(f"feature ends must be consecutive: expected {self._next_end}, got {end}")
+            raise InvariantError(f"feature ends must be consecutive: expected {self._next_end}, got {end}")
         rows = np.asarray(rows, dtype=np.float32)
         slot = end % self.n_ends
         if self._cache is None:  # [n_ends, n_lengths (, N), K]: one slot of prepared rows per end
@@ -158,6 +179,7 @@ class IncrementalScorer:
         self.n_skipped += n_skip
         if not ok.any():
             return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), [], n_skip)
+        assert self._flat is not None  # allocated with the cache on the first frame
         X = np.take(self._flat, idx[ok], axis=0)  # [B, N, K] prepared rows (or [B, N, F] feature rows)
         rated = self.model.rate_prepared(X) if self.prepares else self.model.rate(X)
         ratings = np.asarray(rated, dtype=np.float32) / np.float32(len(self.shifts))
@@ -173,8 +195,8 @@ def _prepares(model) -> bool:
     return callable(getattr(model, "prepare", None)) and callable(getattr(model, "rate_prepared", None))
 
 
-def score_offline(rows_by_end: np.ndarray, model, *, min_len: int = 20, max_len: int = 100,
-                  vote: str = "hard", confidence: float = 0.5, first_end: int = 0):
+def score_offline(rows_by_end: np.ndarray, model, *, min_len: int = _SC.min_len, max_len: int = _SC.max_len,
+                  vote: str = _SC.vote, confidence: float = _SC.confidence, first_end: int = 0):
     """The paper's exhaustive search over every candidate segment of a whole recording.
 
     `rows_by_end[j]` holds the features of the segments ending at frame `first_end + j`, one row per length

@@ -23,10 +23,15 @@ from collections import deque
 
 import numpy as np
 
-from livelaban.errors import ConfigError
-from livelaban.output.events import Boundary, Segment
+from livelaban.config import (  # the one source of the defaults
+    ResampleConfig,
+    ScorerConfig,
+)
+from livelaban.errors import ConfigError, InvariantError
+from livelaban.output.events import Boundary, Event, Segment
 from livelaban.segment.histogram import BoundaryHistogram
 from livelaban.segment.scorer import IncrementalScorer
+from livelaban.stage import Picker, Stage
 
 
 class Segmenter:
@@ -35,11 +40,11 @@ class Segmenter:
     `recent_bins()` gives the newest `RECENT_BINS` final histogram bins (for a monitor's live view).
 
     Args:
-        features: a feature stream stage (`process(points) -> (end, rows) | None`, `lag`), configured for
+        features: a feature stream stage (`Stage[points, (end, rows)]`), configured for
             the scorer's feature lengths (`scorer.feature_min_len .. scorer.feature_max_len`).
         scorer: the `IncrementalScorer`.
-        picker, provisional_picker: peak pickers (`process(frame, value) -> [(frame, height)]`, `flush()`,
-            `reset()`, `lag`); the second runs on the end-vote histogram and may be None.
+        picker, provisional_picker: peak pickers (`livelaban.stage.Picker`); the second runs on the
+            end-vote histogram and may be None.
         rate_hz: the model rate, to give events their time; `time_origin_s` is the time of model frame 0.
         match_tol: frames between a provisional and the final boundary that confirms it.
         performer: carried by every event.
@@ -50,17 +55,18 @@ class Segmenter:
             with the session, so live runs leave it off).
     """
 
-    def __init__(self, *, features, scorer: IncrementalScorer, picker, provisional_picker=None,
-                 rate_hz: float = 30.0, time_origin_s: float = 0.0, match_tol: int = 10,
+    def __init__(self, *, features: Stage[np.ndarray, tuple[int, np.ndarray]], scorer: IncrementalScorer,
+                 picker: Picker, provisional_picker: Picker | None = None,
+                 rate_hz: float = ResampleConfig.rate_hz, time_origin_s: float = 0.0, match_tol: int = 10,
                  performer: str = "0", effort_horizon: int = 2048, keep_trace: bool = False,
-                 start_weight: float = 1.0) -> None:
+                 start_weight: float = ScorerConfig.start_weight) -> None:
         if rate_hz <= 0:
-            raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+            raise ConfigError(f"rate_hz must be > 0, got {rate_hz!r}")
         if not (isinstance(start_weight, (int, float)) and math.isfinite(start_weight) and start_weight >= 0):
             raise ConfigError(f"start_weight must be a finite number >= 0, got {start_weight!r}")
         self.start_weight = float(start_weight)
         if match_tol < 0:
-            raise ValueError(f"match_tol must be >= 0 frames, got {match_tol!r}")
+            raise ConfigError(f"match_tol must be >= 0 frames, got {match_tol!r}")
         self.features, self.scorer = features, scorer
         self.picker, self.provisional_picker = picker, provisional_picker
         self.rate_hz, self.time_origin_s = float(rate_hz), float(time_origin_s)
@@ -85,6 +91,7 @@ class Segmenter:
         self.histogram = BoundaryHistogram(capacity=self._hist_capacity, final_lag=self.final_bin_lag)
         self.end_histogram = BoundaryHistogram(capacity=self._hist_capacity, final_lag=self.end_bin_lag)
         self._frame = -1
+        self._flushed = False  # flush() ends the stream: every bin is final after it
         self._last_end: int | None = None  # newest feature end frame seen
         self._pending: dict[int, Boundary] = {}  # provisional boundaries awaiting a final decision
         self._last_final: int | None = None
@@ -104,18 +111,28 @@ class Segmenter:
     def _time(self, frame: int) -> float:
         return self.time_origin_s + frame / self.rate_hz
 
-    def process(self, frame: int, points: np.ndarray) -> list:
-        """Take normalised model frame `frame` (`[5, 3]`, NaN if invalid); return the events it decided."""
+    @property
+    def lag(self) -> int:
+        """Model frames between a boundary and its final decision at the earliest (`final_lag`)."""
+        return self.final_lag
+
+    def process(self, item: tuple[int, np.ndarray], /) -> list[Event]:
+        """Take normalised model frame ``(k, points[5, 3])`` (NaN if invalid); return the events it decided."""
+        frame, points = item
+        if self._flushed:
+            raise InvariantError(f"model frame {frame} after flush(): the stream has ended (reset() starts anew)")
         if frame != self._frame + 1:
-            raise ValueError(f"model frames must be consecutive: expected {self._frame + 1}, got {frame}")
+            raise InvariantError(f"model frames must be consecutive: expected {self._frame + 1}, got {frame}")
         self._frame = frame
-        out = self.features.process(points)
-        if out is None:
-            return []
-        end, rows = out
+        events: list[Event] = []
+        for end, rows in self.features.process(points):
+            events += self._rated(frame, end, rows)
+        return events
+
+    def _rated(self, frame: int, end: int, rows: np.ndarray) -> list[Event]:
         self._last_end = end
-        scored = self.scorer.process(end, rows)
-        events: list = []
+        scored = self.scorer.score(end, rows)
+        events: list[Event] = []
         if scored.votes:
             frames = np.fromiter((v[0] for v in scored.votes), np.int64, len(scored.votes))
             weights = np.fromiter((v[1] for v in scored.votes), np.float64, len(scored.votes))
@@ -137,6 +154,9 @@ class Segmenter:
         """End of stream: every bin held is final now; what the pickers still hold comes out, and the
         provisional boundaries nothing confirmed are retracted."""
         events: list = []
+        if self._flushed:
+            return events  # drained already
+        self._flushed = True
         if self._last_end is not None:  # no segment will be rated any more
             if self.provisional_picker is not None:
                 events += self._provisional(*self.end_histogram.flush(), self._frame)
