@@ -117,7 +117,7 @@ class _LiveTools:
 
     def ended(self, hold: bool) -> None:
         """The stream ended: the page gets the final state; with `hold`, it stays up until Ctrl-C."""
-        if self.feed is None:
+        if self.feed is None or self.server is None:
             return
         self.feed.tick(force=True)
         if hold:
@@ -133,9 +133,10 @@ class _LiveTools:
                 pass
 
     def close(self) -> None:
-        for part in (self.server, self.listener):
-            if part is not None:
-                part.stop() if part is self.server else part.close()
+        if self.server is not None:
+            self.server.stop()
+        if self.listener is not None:
+            self.listener.close()
 
 
 def _cmd_replay_view(args: argparse.Namespace) -> int:

@@ -27,6 +27,7 @@ import queue
 import socket
 import threading
 from collections.abc import Callable
+from typing import Any
 from urllib.parse import urlsplit
 
 from pythonosc.osc_packet import OscPacket, ParseError
@@ -112,7 +113,7 @@ class Control:
         self.commands: queue.SimpleQueue = queue.SimpleQueue()
         self.status: Status = _NO_STATUS
         self.log = log
-        self.pipeline = None
+        self.pipeline: Any = None  # the `Pipeline` (typed loosely: pipeline.py imports the sinks' side)
         self.tap: LoopTap | None = None
         self.counters = {name: 0 for name in COMMANDS} | {"unknown_performer": 0}
 
@@ -132,7 +133,7 @@ class Control:
         pass
 
     def _reset(self, performer: str | None) -> None:
-        chains = self.pipeline.chains
+        chains = self.pipeline.chains if self.pipeline is not None else {}
         if performer is None:
             chains.clear()
         elif chains.pop(performer, None) is None:
@@ -143,6 +144,9 @@ class Control:
 
     def apply(self) -> None:
         """Carry out every command queued since the last call (the loop's thread only)."""
+        pipeline, tap = self.pipeline, self.tap
+        if pipeline is None or tap is None:
+            return
         while True:
             try:
                 name, arg = self.commands.get_nowait()
@@ -152,15 +156,15 @@ class Control:
             if name == "reset":
                 self._reset(arg)
             elif name == "pause":
-                self.tap.paused = True
+                tap.paused = True
                 self.log("control: paused")
             elif name == "resume":
-                if self.tap.paused:
-                    self.tap.paused = False
+                if tap.paused:
+                    tap.paused = False
                     self._reset(None)
                     self.log("control: resumed")
             elif name == "mark":
-                self.pipeline.emit([Mark(arg, self.tap.last_t_s, self.tap.n_read)])
+                pipeline.emit([Mark(arg, tap.last_t_s, tap.n_read)])
 
 
 class ControlListener:

@@ -162,7 +162,7 @@ def test_ping_is_answered_with_pong_and_status(rig):
         assert addr == "/livelaban/control/pong"
         assert int(values[1]) == status.frames and float(values[0]) == pytest.approx(status.fps, rel=1e-6)
         assert values[-2:] == ["3", "1"]  # fps and latency real; paused
-        assert listener.counters["pongs"] == 2
+        wait_for(lambda: listener.counters["pongs"] == 2)  # counted by the listener once sendto returned
     finally:
         dump.close()
 

@@ -34,7 +34,7 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 
 from livelaban.config import OscConfig  # the one source of the defaults
 from livelaban.errors import ConfigError, LivelabanError
-from livelaban.output.events import FACTORS, Boundary, Mark, Segment, Status
+from livelaban.output.events import FACTORS, Boundary, Event, Mark, Segment, Status
 from livelaban.params import check_int, check_number
 
 DEFAULT_PREFIX = OscConfig.prefix
@@ -106,7 +106,7 @@ def check_prefix(prefix: str) -> str:
     return prefix
 
 
-def encode(event: Boundary | Segment | Status | Mark, *, prefix: str = DEFAULT_PREFIX) -> tuple[str, list[Arg]]:
+def encode(event: Event, *, prefix: str = DEFAULT_PREFIX) -> tuple[str, list[Arg]]:
     """The OSC address and typed arguments of `event`, as `docs/osc.md` lays them out.
 
     Floats come back rounded to float32, as the receiver will see them. Raises `LivelabanError` for an
@@ -406,7 +406,7 @@ class OscSink:
             self.close()
             raise
 
-    def send(self, event: Boundary | Segment | Status) -> None:
+    def send(self, event: Event) -> None:
         """Encode `event` once and hand it to every target; raises only for an event that cannot be encoded.
 
         Safe to call from several threads; returns in microseconds whatever the targets' state.

@@ -106,7 +106,7 @@ class MonitorFeed:
     def snapshot(self) -> dict:
         """Everything the page shows, copied out of the loop's state (the loop's thread only)."""
         self._seq += 1
-        chains = dict(self.pipeline.chains) if self.pipeline is not None else {}
+        chains: dict = dict(self.pipeline.chains) if self.pipeline is not None else {}
         hist = {}
         for performer, chain in chains.items():
             seg = chain.segmenter
