@@ -66,5 +66,18 @@ class Status:
     performers: int
 
 
-Event = Boundary | Segment | Status
+@dataclass(frozen=True)
+class Mark:
+    """A cue the operator stamped into the stream (`/livelaban/control/mark`, `livelaban/control.py`).
+
+    `t_s` is the source clock time of the newest frame read when the cue arrived (NaN before the first
+    frame); `frames` the frames the loop had read by then.
+    """
+
+    name: str
+    t_s: float
+    frames: int
+
+
+Event = Boundary | Segment | Status | Mark
 """Everything a segmenter or the loop sends to the sinks."""
