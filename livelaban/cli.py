@@ -129,7 +129,7 @@ def _write_events(events: list, out, fmt: str) -> None:
     import json
     from dataclasses import asdict
 
-    from livelaban.output.events import Boundary, Segment
+    from livelaban.output.events import Boundary, Phrase, Segment
 
     finals = [e for e in events if isinstance(e, Boundary) and e.status == "final"]
     segments = [e for e in events if isinstance(e, Segment)]
@@ -137,9 +137,12 @@ def _write_events(events: list, out, fmt: str) -> None:
         def clean(d):
             return {k: (None if isinstance(v, float) and v != v else v) for k, v in d.items()}
 
+        phrases = [e for e in events if isinstance(e, Phrase) and e.status == "final"]
         doc = {
             "boundaries": [clean(asdict(b)) for b in finals],
             "segments": [clean({**asdict(s), "effort": [None if x != x else x for x in s.effort]}) for s in segments],
+            "phrases": [{"frame": p.frame, "t_s": p.t_s, "decided_at": p.decided_at, "strength": p.strength,
+                         "performer": p.performer, "index": p.index} for p in phrases],
         }
         json.dump(doc, out, indent=1)
         out.write("\n")
@@ -197,19 +200,25 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         latency_stats,
         table5,
     )
-    from livelaban.output.events import Boundary
+    from livelaban.errors import ConfigError
+    from livelaban.output.events import Boundary, Phrase
 
     pipe, events, cfg = _segment_run(args)
     rate = cfg.resample.rate_hz
     truth = read_truth(args.truth, rate_hz=rate)
-    pred = [e.frame for e in events if isinstance(e, Boundary) and e.status == "final"]
+    kind = Phrase if args.level == "phrase" else Boundary
+    if kind is Phrase and not cfg.phrases.enabled:
+        raise ConfigError("eval --level phrase: phrases.enabled is false in the settings")
+    events = [e for e in events if isinstance(e, kind)]
+    pred = [e.frame for e in events if e.status == "final"]
     n_frames = max((c.n_model_frames for c in pipe.chains.values()), default=None)
-    print(f"{args.file}: {len(pred)} boundaries found, {len(truth)} true ({cfg.peaks.method} picker)\n")
+    what = "phrase boundaries" if kind is Phrase else f"boundaries ({cfg.peaks.method} picker)"
+    print(f"{args.file}: {len(pred)} {what} found, {len(truth)} true\n")
     print(format_table5(table5(pred, truth, fps=rate), label=cfg.peaks.method.capitalize()))
     print()
     for key, value in flat_scores(boundary_scores(pred, truth, fps=rate, n_frames=n_frames)).items():
         print(f"{key}: {value:.3f}" if isinstance(value, float) else f"{key}: {value}")
-    for status, st in latency_stats([e for e in events if isinstance(e, Boundary)], fps=rate).items():
+    for status, st in latency_stats(events, fps=rate).items():
         print(f"latency {status}: n {st['n']}, p50 {st['p50_s']:.2f} s, p95 {st['p95_s']:.2f} s, "
               f"max {st['max_s']:.2f} s")
     return 0
@@ -328,6 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="boundary error, F1 and latency of a recording against true boundaries")
     p.add_argument("file", help="a recording (or a driver URL)")
     p.add_argument("--truth", required=True, help="CSV with a frame (model frames) or t_s column")
+    p.add_argument("--level", choices=["gesture", "phrase"], default="gesture",
+                   help="score the gesture boundaries (default) or the phrase boundaries")
     p.add_argument("--config", help="settings file")
     p.set_defaults(func=_cmd_eval)
 

@@ -71,6 +71,17 @@ class PeaksConfig:
 
 
 @dataclass(frozen=True)
+class PhrasesConfig:
+    enabled: bool = True
+    window: int = 60
+    threshold: float = 0.5
+    radius: int = 60
+    min_gap: int = 60
+    snap: int = 15
+    scale_frames: int = 30
+
+
+@dataclass(frozen=True)
 class OscConfig:
     targets: list[str] = field(default_factory=lambda: ["udp://127.0.0.1:9000"])
     prefix: str = "/livelaban"
@@ -86,6 +97,7 @@ class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
     scorer: ScorerConfig = field(default_factory=ScorerConfig)
     peaks: PeaksConfig = field(default_factory=PeaksConfig)
+    phrases: PhrasesConfig = field(default_factory=PhrasesConfig)
     osc: OscConfig = field(default_factory=OscConfig)
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from livelaban.errors import LivelabanError
-from livelaban.output.events import Boundary
+from livelaban.output.events import Boundary, Phrase
 
 TOLERANCES_S = (0.25, 0.5, 1.0)
 
@@ -203,7 +203,7 @@ def format_table5(table: dict, *, label: str = "Automatic") -> str:
 
 
 def latency_stats(events: Iterable, *, fps: float = 30.0) -> dict:
-    """Decision latency (``decided_at − frame``) of the Boundary events, per status.
+    """Decision latency (``decided_at − frame``) of the Boundary (or Phrase) events, per status.
 
     Other events are ignored. Returns ``{status: {"n", "p50_frames", "p95_frames", "max_frames", "p50_s",
     "p95_s", "max_s"}}`` for "provisional" and "final" always, and "retracted" when there are any;
@@ -211,7 +211,7 @@ def latency_stats(events: Iterable, *, fps: float = 30.0) -> dict:
     """
     by_status: dict[str, list[int]] = {"provisional": [], "final": []}
     for ev in events:
-        if isinstance(ev, Boundary):
+        if isinstance(ev, (Boundary, Phrase)):
             by_status.setdefault(ev.status, []).append(ev.decided_at - ev.frame)
     out = {}
     for status, lags in by_status.items():

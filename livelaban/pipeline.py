@@ -10,6 +10,8 @@ This is the only module with a clock in it. Policy for bad input, decided here a
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
@@ -19,8 +21,10 @@ import numpy as np
 
 from livelaban.capture.frame import Frame, StreamInfo
 from livelaban.errors import BadFrame, EndOfStream, InvariantError, LivelabanError
-from livelaban.output.events import Event, Status
+from livelaban.output.events import Boundary, Event, Phrase, Segment, Status
+from livelaban.segment.phrases import PhrasePicker
 from livelaban.segment.segmenter import Segmenter
+from livelaban.segment.wholebody import BodyDescriptor, CloudSampler
 from livelaban.stage import Sink, Stage
 
 
@@ -29,7 +33,10 @@ class Chain:
     """The stages of one performer between a driver's frames and the events: itself a `Stage[Frame, Event]`.
 
     marker map (`Frame.positions` → model points) → resampler (source rate → model rate) → normaliser →
-    segmenter; each a `livelaban.stage.Stage`.
+    segmenter; each a `livelaban.stage.Stage`. The phrase level, when `phrases` is given, sees the whole
+    frame: cloud sampler (every marker → model rate) → whole-body descriptor → phrase picker, which hears
+    the segmenter's final boundaries and how far it has settled. `Segment` events then wait until the
+    phrase picker has settled past their start, and carry their phrase index (`Segment.phrase`).
     """
 
     info: StreamInfo
@@ -37,8 +44,14 @@ class Chain:
     resampler: Stage[tuple[float, np.ndarray], tuple[int, np.ndarray]]
     normalizer: Stage[np.ndarray, np.ndarray]
     segmenter: Segmenter
+    phrases: PhrasePicker | None = None
+    cloud: CloudSampler | None = None
+    body: BodyDescriptor | None = None
     n_model_frames: int = 0
     first_t_s: float | None = None
+    _held: list = field(default_factory=list)  # segments waiting for their phrase
+    _phrase_frames: list = field(default_factory=list)  # final phrase frames after the last released segment
+    _n_phrases_before: int = 0  # final phrase frames already behind every released segment
 
     @property
     def lag(self) -> int:
@@ -49,10 +62,42 @@ class Chain:
         frame.check(self.info.n_markers)
         if self.first_t_s is None:  # model frame 0 is the stream's first frame, as the resampler counts
             self.first_t_s = self.segmenter.time_origin_s = frame.t_s
+            if self.phrases is not None:
+                self.phrases.time_origin_s = frame.t_s
         events: list[Event] = []
         for points in self.marker_map.process(frame.positions):
             events += self._model_frames(self.resampler.process((frame.t_s, points)))
-        return events
+        if self.phrases is None:
+            return events
+        return self._phrase_level(events, self.cloud.process((frame.t_s, frame.positions)), end=False)
+
+    def _phrase_level(self, events: list[Event], clouds: list, *, end: bool) -> list[Event]:
+        """Tell the phrase picker the gesture level's news, run it on the new clouds, release segments."""
+        out: list[Event] = []
+        for ev in events:
+            if isinstance(ev, Boundary) and ev.status == "final":
+                self.phrases.gesture(ev.frame)
+            if isinstance(ev, Segment):
+                self._held.append(ev)
+            else:
+                out.append(ev)
+        self.phrases.settle(math.inf if end else self.segmenter.picker.settled)
+        for k, cloud in clouds:
+            for row in self.body.process(cloud):
+                out += self.phrases.process((k, row))
+        if end:
+            out += self.phrases.flush()
+        for ev in out:
+            if isinstance(ev, Phrase) and ev.status == "final":
+                self._phrase_frames.append(ev.frame)
+        settled = math.inf if end else self.phrases.settled
+        while self._held and self._held[0].start < settled:
+            seg = self._held.pop(0)
+            while self._phrase_frames and self._phrase_frames[0] <= seg.start:
+                self._phrase_frames.pop(0)
+                self._n_phrases_before += 1
+            out.append(dataclasses.replace(seg, phrase=self._n_phrases_before))
+        return out
 
     def _model_frames(self, resampled: list[tuple[int, np.ndarray]]) -> list[Event]:
         events: list[Event] = []
@@ -64,13 +109,19 @@ class Chain:
 
     def flush(self) -> list[Event]:
         """End of stream: the resampler's held frames, then what the segmenter still holds."""
-        return self._model_frames(self.resampler.flush()) + self.segmenter.flush()
+        events = self._model_frames(self.resampler.flush()) + self.segmenter.flush()
+        if self.phrases is None:
+            return events
+        return self._phrase_level(events, self.cloud.flush(), end=True)
 
     def reset(self) -> None:
         """A new take: every stage as built."""
-        for stage in (self.marker_map, self.resampler, self.normalizer, self.segmenter):
-            stage.reset()
+        for stage in (self.marker_map, self.resampler, self.normalizer, self.segmenter, self.phrases, self.cloud,
+                      self.body):
+            if stage is not None:
+                stage.reset()
         self.n_model_frames, self.first_t_s = 0, None
+        self._held, self._phrase_frames, self._n_phrases_before = [], [], 0
 
 
 @dataclass

@@ -76,9 +76,26 @@ def chain_factory(cfg: Config, model, *, keep_trace: bool = False):
         up = info.up_axis if cfg.normalize.up_axis == "auto" else cfg.normalize.up_axis
         nm = Normalizer(up_axis=up, scale_frames=cfg.normalize.scale_frames, mirror=mm.mirrored)
         seg = build_segmenter(cfg, model, performer=info.performer, keep_trace=keep_trace)
-        return Chain(info, mm, rs, nm, seg)
+        chain = Chain(info, mm, rs, nm, seg)
+        if cfg.phrases.enabled:
+            chain.phrases, chain.cloud, chain.body = build_phrase_level(cfg, up, performer=info.performer)
+        return chain
 
     return make_chain
+
+
+def build_phrase_level(cfg: Config, up_axis: str, *, performer: str = "0"):
+    """The phrase level of one performer from `phrases:`: (picker, cloud sampler, whole-body descriptor)."""
+    from livelaban.segment.phrases import PhrasePicker, PhraseSettings
+    from livelaban.segment.wholebody import BodyDescriptor, CloudSampler
+
+    ph = cfg.phrases
+    settings = PhraseSettings(window=ph.window, threshold=ph.threshold, radius=ph.radius, min_gap=ph.min_gap,
+                              snap=ph.snap)
+    rate = cfg.resample.rate_hz
+    return (PhrasePicker(settings, rate_hz=rate, performer=performer),
+            CloudSampler(rate_hz=rate),
+            BodyDescriptor(up_axis=up_axis, rate_hz=rate, scale_frames=ph.scale_frames))
 
 
 def resolve_url(url: str, base: Path | None) -> str:

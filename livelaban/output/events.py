@@ -1,4 +1,4 @@
-"""What the segmenter tells the world: boundaries (provisional, final, retracted), segments, status.
+"""What the segmenter tells the world: boundaries (provisional, final, retracted), segments, phrases, status.
 
 Frames here are model frames (30 Hz) counted from the stream's first frame; `t_s` is the source clock time
 of that frame. Every event says which frame it describes and at which frame it was decided, so that its
@@ -51,6 +51,37 @@ class Segment:
     effort: tuple[float, float, float, float]
     decided_at: int
     performer: str = "0"
+    phrase: int = 0
+    """The phrase this segment belongs to: the number of final phrase boundaries at or before its start
+    (0 before the first; always 0 when the phrase level is off)."""
+
+
+PhraseStatus = Literal["provisional", "final"]
+
+
+@dataclass(frozen=True)
+class Phrase:
+    """A phrase boundary at model frame `frame` (`livelaban.segment.phrases`), above the gesture boundaries.
+
+    "provisional" is the two-window test's own frame, decided `PhrasePicker.lag` frames after it; "final"
+    sits on the nearest final gesture boundary (within `phrases.snap` frames), decided once the gesture level
+    has settled there. Every provisional one is followed by exactly one final one. `strength` is the
+    two-window novelty; `index` (final only) counts the final phrase boundaries so far, 1 for the first:
+    the segments from here on carry it as their `phrase`.
+    """
+
+    frame: int
+    t_s: float
+    strength: float
+    decided_at: int
+    status: PhraseStatus = "final"
+    performer: str = "0"
+    index: int = 0
+
+    @property
+    def lag(self) -> int:
+        """Frames between the phrase boundary and its decision."""
+        return self.decided_at - self.frame
 
 
 @dataclass(frozen=True)
@@ -66,5 +97,5 @@ class Status:
     performers: int
 
 
-Event = Boundary | Segment | Status
+Event = Boundary | Segment | Phrase | Status
 """Everything a segmenter or the loop sends to the sinks."""
