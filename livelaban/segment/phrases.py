@@ -243,4 +243,4 @@ def pick_phrases_offline(rows: np.ndarray, settings: PhraseSettings | None = Non
         prev_decided = at
         n += 1
         out.append(Phrase(f, f / rate_hz, v, at, "final", performer, n))
-    return out
+    return sorted(out, key=lambda p: (p.decided_at, p.status != "provisional", p.frame))  # the stream's order
