@@ -231,7 +231,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from livelaban.output.events import Boundary
+    from livelaban.output.events import Boundary, Phrase
     from livelaban.segment.peaks import dynamic_threshold
 
     pipe, events, cfg = _segment_run(args, keep_trace=True)
@@ -248,12 +248,18 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     finals = [e for e in events if isinstance(e, Boundary) and e.status == "final"]
     for i, b in enumerate(finals):
         ax.axvline(b.frame / rate, color="tab:green", lw=1.2, label="boundary" if i == 0 else None)
+    phrases = [e for e in events if isinstance(e, Phrase) and e.status == "final"]
+    for i, p in enumerate(phrases):
+        ax.axvline(p.frame / rate, color="tab:purple", lw=3.0, alpha=0.5, label="phrase" if i == 0 else None)
     if args.truth:
         for i, f in enumerate(read_truth(args.truth, rate_hz=rate)):
             ax.axvline(f / rate, color="k", ls="--", lw=0.8, label="truth" if i == 0 else None)
+    if args.phrase_truth:
+        for i, f in enumerate(read_truth(args.phrase_truth, rate_hz=rate)):
+            ax.axvline(f / rate, color="tab:purple", ls=":", lw=1.2, label="phrase truth" if i == 0 else None)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("votes")
-    ax.set_title(f"{args.file}: boundary histogram ({cfg.peaks.method} picker)")
+    ax.set_title(f"{args.file}: boundary histogram ({cfg.peaks.method} picker), gesture and phrase boundaries")
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(args.output, dpi=120)
@@ -346,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="a recording (or a driver URL)")
     p.add_argument("-o", "--output", required=True, help="the PNG to write")
     p.add_argument("--truth", help="CSV with a frame or t_s column")
+    p.add_argument("--phrase-truth", help="CSV of true phrase boundaries (frame or t_s column)")
     p.add_argument("--config", help="settings file")
     p.set_defaults(func=_cmd_plot)
 

@@ -7,6 +7,7 @@ must exist (times, strength) makes `encode` raise instead::
 
     <prefix>/boundary  performer:s frame:i t_s:f strength:f decided_at:i status:s
     <prefix>/segment   performer:s start:i end:i t_start:f t_end:f space:f time:f weight:f flow:f valid_mask:i
+    <prefix>/phrase    performer:s frame:i t_s:f strength:f decided_at:i status:s index:i
     <prefix>/status    fps:f frames:i dropped:i malformed:i skipped:i latency_ms:f performers:i valid_mask:i
 
 Targets are ``udp://host:port`` (a connected non-blocking socket, unlike python-osc's `UDPClient`, so
@@ -33,7 +34,7 @@ from pythonosc import slip
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from livelaban.errors import ConfigError, LivelabanError
-from livelaban.output.events import FACTORS, Boundary, Segment, Status
+from livelaban.output.events import FACTORS, Boundary, Phrase, Segment, Status
 from livelaban.params import check_int, check_number
 
 DEFAULT_PREFIX = "/livelaban"
@@ -105,7 +106,7 @@ def check_prefix(prefix: str) -> str:
     return prefix
 
 
-def encode(event: Boundary | Segment | Status, *, prefix: str = DEFAULT_PREFIX) -> tuple[str, list[Arg]]:
+def encode(event: Boundary | Segment | Phrase | Status, *, prefix: str = DEFAULT_PREFIX) -> tuple[str, list[Arg]]:
     """The OSC address and typed arguments of `event`, as `docs/osc.md` lays them out.
 
     Floats come back rounded to float32, as the receiver will see them. Raises `LivelabanError` for an
@@ -126,6 +127,18 @@ def encode(event: Boundary | Segment | Status, *, prefix: str = DEFAULT_PREFIX) 
             _float(event.strength, "boundary strength"),
             _int(event.decided_at, "boundary decided_at"),
             ("s", event.status),
+        ]
+    if isinstance(event, Phrase):
+        if event.status not in ("provisional", "final"):
+            raise LivelabanError(f"OSC phrase status: expected provisional or final, got {event.status!r}")
+        return f"{prefix}/phrase", [
+            _str(event.performer, "phrase performer"),
+            _int(event.frame, "phrase frame"),
+            _float(event.t_s, "phrase t_s"),
+            _float(event.strength, "phrase strength"),
+            _int(event.decided_at, "phrase decided_at"),
+            ("s", event.status),
+            _int(event.index, "phrase index"),
         ]
     if isinstance(event, Segment):
         if len(event.effort) != len(FACTORS):
@@ -152,7 +165,7 @@ def encode(event: Boundary | Segment | Status, *, prefix: str = DEFAULT_PREFIX) 
             _int(event.performers, "status performers"),
             ("i", mask),
         ]
-    raise LivelabanError(f"OSC: cannot encode {type(event).__name__} {event!r}; expected Boundary, Segment or Status")
+    raise LivelabanError(f"OSC: cannot encode {type(event).__name__} {event!r}; expected Boundary, Segment, Phrase or Status")
 
 
 def build(address: str, args: list[Arg]) -> bytes:
