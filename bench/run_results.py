@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
 SHARED = ROOT.parent / "shared" / "data"
 RATE = 30.0
 
@@ -114,6 +116,75 @@ def section(name, truth, events, n_frames, wall_s, method, summary: list) -> lis
     return lines
 
 
+def _score_line(label: str, pred, truth, n_frames: int, extra: str = "") -> str:
+    from livelaban.evaluate import boundary_scores
+
+    sc = boundary_scores(pred, truth, fps=RATE, n_frames=n_frames)
+    t = sc["tolerances"]
+    mae = t[0.5]["mae_frames"]
+    return (f"| {label} | {len(truth)} / {len(pred)} | {t[0.25]['f1']:.2f} / {t[0.5]['f1']:.2f} / {t[1.0]['f1']:.2f} | "
+            f"{t[0.5]['precision']:.2f} / {t[0.5]['recall']:.2f} | {'–' if mae != mae else f'{mae:.1f}'} | {extra} |")
+
+
+def phrase_level_section(base, model) -> list[str]:
+    """The phrase level (decision 26): spliced sessions (tuning and held out) and CMU 86_01 as a check."""
+    from bench.tune_phrases import MODEL_RATE, session_rows
+    from bench.phrase_sessions import make_sessions
+    from livelaban.evaluate import latency_stats
+    from livelaban.output.events import Boundary, Phrase
+    from livelaban.segment.phrases import PhraseSettings, pick_phrases_offline
+
+    ph = base.phrases
+    settings = PhraseSettings(window=ph.window, threshold=ph.threshold, radius=ph.radius, min_gap=ph.min_gap,
+                              snap=ph.snap)
+    head = ["| data | true / found | F1 at ±0.25 / 0.5 / 1 s | P / R at ±0.5 s | mean error ±0.5 s (frames) "
+            "| decision latency p50 |", "|---|---|---|---|---|---|"]
+    lines = ["## Phrase level", "",
+             f"The phrase picker (`livelaban/segment/phrases.py`, decision 26) with the defaults of `config.yaml` "
+             f"`phrases:` (window {ph.window}, threshold {ph.threshold:g}, radius {ph.radius}, min_gap "
+             f"{ph.min_gap}, snap {ph.snap}). window, threshold and radius were chosen by `python "
+             f"bench/tune_phrases.py` on spliced sessions of seeds 1 and 2 (`bench/phrase_sessions.py`: pieces of "
+             f"the bvh and c3d recordings of `../shared/data`, never CMU 86, blended at the joins, the joins being "
+             f"the truth); min_gap and snap were set by hand, not tuned. Seed 3 is held out. The spliced pieces "
+             f"carry no marker names, so there the gesture level does not run and nothing snaps.", ""] + head
+    for seeds, label in (((1, 2), "spliced sessions, seeds 1–2 (tuned on)"), ((3,), "spliced sessions, seed 3 (held out)")):
+        pred_all, truth_all, offset = [], [], 0
+        for seed in seeds:
+            for sess in make_sessions(seed):
+                rows = session_rows(sess)
+                pred_all += [p.frame + offset for p in pick_phrases_offline(rows, settings) if p.status == "final"]
+                truth_all += [int(round(t * MODEL_RATE)) + offset for t in sess.truth_s]
+                offset += len(rows) + 10 * int(RATE)  # 10 s apart: no match spans two sessions
+        lines.append(_score_line(label, pred_all, truth_all, offset, f"{settings.window - 1 + settings.radius} frames"))
+    sets = {name: (url, truth) for name, url, truth in truth_sets()}
+    beh = "CMU 86_01: behaviour boundaries (Time2State)"
+    if beh in sets:
+        url, truth = sets[beh]
+        events, n_frames, wall = run(url, base, model)
+        phrases = [e for e in events if isinstance(e, Phrase)]
+        lat = latency_stats(phrases, fps=RATE)
+        gesture = [e.frame for e in events if isinstance(e, Boundary) and e.status == "final"]
+        glat = latency_stats([e for e in events if isinstance(e, Boundary)], fps=RATE)
+        finals = [p.frame for p in phrases if p.status == "final"]
+        lines.append(_score_line("CMU 86_01 behaviour, phrase level (final, snapped to gesture boundaries)",
+                                 finals, truth, n_frames, f"{lat['final']['p50_s']:.2f} s"))
+        from livelaban.evaluate import boundary_scores
+
+        f1 = boundary_scores(finals, truth, fps=RATE, n_frames=n_frames)["tolerances"][0.5]["f1"]
+        lines.append(_score_line("CMU 86_01 behaviour, phrase level provisional (the two-window test's own frame)",
+                                 [p.frame for p in phrases if p.status == "provisional"], truth, n_frames,
+                                 f"{lat['provisional']['p50_s']:.2f} s"))
+        lines.append(_score_line(f"CMU 86_01 behaviour, gesture level ({base.peaks.method} picker)", gesture, truth,
+                                 n_frames, f"{glat['final']['p50_s']:.2f} s"))
+        lines += ["", f"86_01 segmented with both levels in {wall:.1f} s ({n_frames / RATE / wall:.1f}x real time). "
+                  "86_01 is a check, not a tuning set: no phrase setting was chosen on it. Its figures were looked "
+                  "at once after the settings were frozen on the spliced sessions, and nothing was changed after "
+                  "(the provisional row is reported because the snap onto gesture boundaries is the one design "
+                  "step not measured on the spliced sessions). The issue's target, phrase-level F1 ≥ 0.8 at ±0.5 s "
+                  f"against the behaviour boundaries: {'met' if f1 >= 0.8 else 'missed'} (F1 {f1:.2f})."]
+    return lines + [""]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default="")
@@ -146,6 +217,7 @@ def main(argv: list[str] | None = None) -> int:
             events, n_frames, wall = run(url, cfg, model)
             sections += section(name, truth, events, n_frames, wall, method, summary)
             print(f"{name} / {method}: done in {wall:.1f} s", file=sys.stderr)
+    sections += phrase_level_section(base, model)
     sections += ["## Data", "", "The CMU data used here was obtained from mocap.cs.cmu.edu. The database was created with "
                  "funding from NSF EIA-0196217. It is read from `../shared/data/cmu86/`, not shipped.", ""]
     text = "\n".join(out + summary + [""] + sections)

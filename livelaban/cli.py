@@ -212,8 +212,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     events = [e for e in events if isinstance(e, kind)]
     pred = [e.frame for e in events if e.status == "final"]
     n_frames = max((c.n_model_frames for c in pipe.chains.values()), default=None)
-    what = "phrase boundaries" if kind is Phrase else f"boundaries ({cfg.peaks.method} picker)"
-    print(f"{args.file}: {len(pred)} {what} found, {len(truth)} true\n")
+    what = "phrase boundaries found" if kind is Phrase else "boundaries found"
+    print(f"{args.file}: {len(pred)} {what}, {len(truth)} true ({cfg.peaks.method} picker)\n")
     print(format_table5(table5(pred, truth, fps=rate), label=cfg.peaks.method.capitalize()))
     print()
     for key, value in flat_scores(boundary_scores(pred, truth, fps=rate, n_frames=n_frames)).items():
