@@ -76,6 +76,21 @@ peaks:
   # by `python bench/tune_segmenter.py` (seeds 1-4, not the demo).
   min_gap: 30
 
+phrases:
+  # The phrase level above the gestures (docs/config.md, decision 19): a two-window test over the whole
+  # body's posture and movement quality, snapped to the gesture boundaries. false: gestures only.
+  enabled: true
+  # Frames in each window, the least novelty of a phrase boundary, the frames around it it must top
+  # (window, threshold, radius: chosen by `python bench/tune_phrases.py` on spliced sessions, not CMU 86).
+  window: 60
+  threshold: 0.5
+  radius: 60
+  # Frames between phrase boundaries at least; frames within which a phrase boundary moves onto a gesture
+  # boundary; frames over which the body size is averaged.
+  min_gap: 60
+  snap: 15
+  scale_frames: 30
+
 osc:
   # Where events go: udp://host:port or tcp://host:port, one or more.
   targets: ["udp://127.0.0.1:9000"]

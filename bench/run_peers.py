@@ -90,8 +90,22 @@ def run_livelaban(path: Path, cfg, model) -> PeerRun:
     total = time.perf_counter() - t0
     finals = [e for e in events if isinstance(e, Boundary) and e.status == "final"]
     times = timed[0].times_s if timed else []
-    return PeerRun([b.frame for b in finals], [b.decided_at for b in finals],
-                   float(np.mean(times)) if times else math.nan, total)
+    run = PeerRun([b.frame for b in finals], [b.decided_at for b in finals],
+                  float(np.mean(times)) if times else math.nan, total)
+    run.phrases = phrase_run(events, run)  # type: ignore[attr-defined]
+    return run
+
+
+PHRASES = "livelaban phrase level"
+
+
+def phrase_run(events, gesture: PeerRun) -> PeerRun:
+    """livelaban's final phrase boundaries of the same run (decision 19), for the behaviour-level tables; the
+    per-frame cost is the gesture level's (the phrase level's own is in docs/results.md)."""
+    from livelaban.output.events import Phrase
+
+    finals = [e for e in events if isinstance(e, Phrase) and e.status == "final"]
+    return PeerRun([p.frame for p in finals], [p.decided_at for p in finals], gesture.per_frame_s, gesture.total_s)
 
 
 def _row(name: str, kind: str, run: PeerRun, truth, n_frames: int, ll_per_frame: float | None) -> dict:
@@ -242,6 +256,8 @@ def main(argv: list[str] | None = None) -> int:
         for set_name in set_names:
             truth = sets[set_name]
             rows = [_row(LIVELABAN, "online", ll, truth, take.n_frames, ll.per_frame_s)]
+            if "behaviour" in set_name and getattr(ll, "phrases", None) is not None:
+                rows.append(_row(PHRASES, "online", ll.phrases, truth, take.n_frames, None))
             rows += [_row(p.name, "online" if p.online else "offline", runs[p.name], truth, take.n_frames,
                           ll.per_frame_s) for p in PEERS.values()]
             peer_rows[set_name] = rows

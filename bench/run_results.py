@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -126,8 +127,30 @@ def _score_line(label: str, pred, truth, n_frames: int, extra: str = "") -> str:
             f"{t[0.5]['precision']:.2f} / {t[0.5]['recall']:.2f} | {'–' if mae != mae else f'{mae:.1f}'} | {extra} |")
 
 
+def _phrase_cost(settings) -> str:
+    """Time per model frame of the phrase level online (cloud sampler, descriptor, picker), on seed 3's sessions."""
+    from bench.phrase_sessions import RATE_HZ, make_sessions
+    from livelaban.segment.phrases import PhrasePicker
+    from livelaban.segment.wholebody import BodyDescriptor, CloudSampler
+
+    times, n_markers = [], 0
+    for sess in make_sessions(3):
+        sampler, body = CloudSampler(rate_hz=RATE), BodyDescriptor(rate_hz=RATE)
+        picker = PhrasePicker(settings, snap_to_gestures=False)
+        n_markers = sess.positions.shape[1]
+        for i, p in enumerate(sess.positions):
+            t0 = time.perf_counter()
+            for k, cloud in sampler.process((i / RATE_HZ, p)):
+                picker.process((k, body.process(cloud)[0]))
+            times.append(time.perf_counter() - t0)
+    per_model_frame = np.array(times) * (RATE_HZ / RATE)  # two source frames per model frame
+    return (f"Cost of the phrase level, online, per model frame ({n_markers} markers, seed 3's sessions, this run): "
+            f"mean {per_model_frame.mean() * 1e3:.3f} ms, p99 of a source frame {np.percentile(times, 99) * 1e3:.3f} ms "
+            f"(machine load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores while measured).")
+
+
 def phrase_level_section(base, model) -> list[str]:
-    """The phrase level (decision 26): spliced sessions (tuning and held out) and CMU 86_01 as a check."""
+    """The phrase level (decision 19): spliced sessions (tuning and held out) and CMU 86_01 as a check."""
     from bench.tune_phrases import MODEL_RATE, session_rows
     from bench.phrase_sessions import make_sessions
     from livelaban.evaluate import latency_stats
@@ -140,7 +163,7 @@ def phrase_level_section(base, model) -> list[str]:
     head = ["| data | true / found | F1 at ±0.25 / 0.5 / 1 s | P / R at ±0.5 s | mean error ±0.5 s (frames) "
             "| decision latency p50 |", "|---|---|---|---|---|---|"]
     lines = ["## Phrase level", "",
-             f"The phrase picker (`livelaban/segment/phrases.py`, decision 26) with the defaults of `config.yaml` "
+             f"The phrase picker (`livelaban/segment/phrases.py`, decision 19) with the defaults of `config.yaml` "
              f"`phrases:` (window {ph.window}, threshold {ph.threshold:g}, radius {ph.radius}, min_gap "
              f"{ph.min_gap}, snap {ph.snap}). window, threshold and radius were chosen by `python "
              f"bench/tune_phrases.py` on spliced sessions of seeds 1 and 2 (`bench/phrase_sessions.py`: pieces of "
@@ -156,6 +179,7 @@ def phrase_level_section(base, model) -> list[str]:
                 truth_all += [int(round(t * MODEL_RATE)) + offset for t in sess.truth_s]
                 offset += len(rows) + 10 * int(RATE)  # 10 s apart: no match spans two sessions
         lines.append(_score_line(label, pred_all, truth_all, offset, f"{settings.window - 1 + settings.radius} frames"))
+    lines += ["", _phrase_cost(settings)]
     sets = {name: (url, truth) for name, url, truth in truth_sets()}
     beh = "CMU 86_01: behaviour boundaries (Time2State)"
     if beh in sets:

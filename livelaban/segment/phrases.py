@@ -1,4 +1,4 @@
-"""The phrase level: a second boundary stream above the gestures, online (decision 26).
+"""The phrase level: a second boundary stream above the gestures, online (decision 19).
 
 Input, per model frame k, the whole-body descriptor row of `livelaban.segment.wholebody` (posture and Effort
 of the marker cloud, no marker names); and, from the segmenter, its final gesture boundaries and how far it
@@ -43,6 +43,10 @@ FLOOR = np.array([0.05, 0.02, 0.02, 0.02, 0.05, 0.1, 0.1, 0.3, 0.3, 0.3])
 def novelty(left: np.ndarray, right: np.ndarray, floor: np.ndarray = FLOOR) -> float:
     """The two-window statistic of the module docstring for windows `[W, D]` (NaN rows allowed)."""
     w = left.shape[0]
+    if not (np.isnan(left).any() or np.isnan(right).any()):  # the usual case, without the nan-functions
+        ml, mr = left.mean(axis=0), right.mean(axis=0)
+        vl, vr = left.var(axis=0), right.var(axis=0)
+        return float(np.mean((ml - mr) ** 2 / (vl + vr + floor ** 2)))
     n_l = (~np.isnan(left)).sum(axis=0)
     n_r = (~np.isnan(right)).sum(axis=0)
     ok = (2 * n_l >= w) & (2 * n_r >= w)
@@ -154,9 +158,8 @@ class PhrasePicker:
         """Decide every candidate whose `radius` frames after it are known (all of them at the stream end)."""
         s, out = self.settings, []
         while self._nov:
-            idx = {c: i for i, (c, _) in enumerate(self._nov)}
-            i = idx.get(self._next_c)
-            if i is None or (not final and self._nov[-1][0] < self._next_c + s.radius):
+            i = self._next_c - self._nov[0][0]  # the deque holds consecutive candidates
+            if i >= len(self._nov) or (not final and self._nov[-1][0] < self._next_c + s.radius):
                 break
             c, v = self._nov[i]
             vals = [x for _, x in self._nov]

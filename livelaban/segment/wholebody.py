@@ -3,7 +3,7 @@
 The phrase level (`livelaban.segment.phrases`) looks at every marker or joint the stream has, not only the
 arm's five model points, and it must work on any marker set. So nothing here reads a name: the markers are
 a cloud of points, and the descriptor of a model frame is made of quantities that do not change when the
-markers are renumbered or the performer turns about the vertical axis (decision 26):
+markers are renumbered or the performer turns about the vertical axis (decision 19):
 
 | column | what | unit |
 |---|---|---|
@@ -105,8 +105,8 @@ class BodyDescriptor:
         self._n_scale = 0
         self._sum_radius = 0.0
         self._sum_floor = 0.0
-        self._prev: list[np.ndarray] = []  # the last 3 clouds (float64), newest last
-        self._prev_c: np.ndarray | None = None
+        self._prev: np.ndarray | None = None  # the previous cloud (float64)
+        self._d1: list[np.ndarray] = []  # the last 3 displacements about the centroid, newest last
 
     def process(self, cloud: np.ndarray, /) -> list[np.ndarray]:
         p = np.asarray(cloud, dtype=np.float64)
@@ -121,27 +121,23 @@ class BodyDescriptor:
             floor = self._sum_floor / self._n_scale
             row[0] = (c[self.u] - floor) / size
             row[1:5] = shape / size
-            hist = self._prev + [p]
-            if len(hist) >= 2:
-                d1 = [_rel_motion(hist[i + 1], hist[i]) for i in range(len(hist) - 1)]
-                prev_c = self._prev_c
-                if prev_c is not None and not np.isnan(prev_c).any():
-                    # the centroid's motion over the markers valid in both frames
-                    both = ~(np.isnan(p).any(axis=1) | np.isnan(hist[-2]).any(axis=1))
-                    if int(both.sum()) >= _MIN_MARKERS:
-                        dc = (p[both] - hist[-2][both]).mean(axis=0) * self.rate_hz / size
-                        row[5] = float(np.hypot(dc[self.h[0]], dc[self.h[1]]))
-                        row[6] = abs(float(dc[self.u]))
+            if self._prev is not None:
+                prev = self._prev
+                d1 = self._d1 = (self._d1 + [_rel_motion(p, prev)])[-3:]
+                both = ~(np.isnan(p).any(axis=1) | np.isnan(prev).any(axis=1))
+                if int(both.sum()) >= _MIN_MARKERS:  # the centroid's motion over the markers valid in both
+                    dc = (p[both] - prev[both]).mean(axis=0) * self.rate_hz / size
+                    row[5] = float(np.hypot(dc[self.h[0]], dc[self.h[1]]))
+                    row[6] = abs(float(dc[self.u]))
                 scale = self.rate_hz / size
                 row[7] = math.log(_LOG_FLOOR + _rms(d1[-1]) * scale)
                 if len(d1) >= 2:
                     row[8] = math.log(_LOG_FLOOR + _rms(d1[-1] - d1[-2]) * scale * self.rate_hz)
                 if len(d1) >= 3:
-                    a2 = d1[-1] - d1[-2]
-                    a1 = d1[-2] - d1[-3]
-                    row[9] = math.log(_LOG_FLOOR + _rms(a2 - a1) * scale * self.rate_hz ** 2)
-        self._prev = (self._prev + [p])[-3:]
-        self._prev_c = c
+                    row[9] = math.log(_LOG_FLOOR + _rms(d1[-1] - 2 * d1[-2] + d1[-3]) * scale * self.rate_hz ** 2)
+        else:
+            self._d1 = (self._d1 + [np.full(p.shape, np.nan)])[-3:] if self._prev is not None else self._d1
+        self._prev = p
         return [row]
 
     def flush(self) -> list[np.ndarray]:
