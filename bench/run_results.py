@@ -151,8 +151,8 @@ def _phrase_cost(settings) -> str:
 
 def phrase_level_section(base, model) -> list[str]:
     """The phrase level (decision 19): spliced sessions (tuning and held out) and CMU 86_01 as a check."""
-    from bench.tune_phrases import MODEL_RATE, session_rows
     from bench.phrase_sessions import make_sessions
+    from bench.tune_phrases import MODEL_RATE, session_rows
     from livelaban.evaluate import latency_stats
     from livelaban.output.events import Boundary, Phrase
     from livelaban.segment.phrases import PhraseSettings, pick_phrases_offline

@@ -23,7 +23,11 @@ if str(ROOT) not in sys.path:
 
 from bench.phrase_sessions import RATE_HZ, make_sessions  # noqa: E402
 from livelaban.evaluate import boundary_scores  # noqa: E402
-from livelaban.segment.phrases import PhraseSettings, novelty_offline, pick_phrases_offline  # noqa: E402
+from livelaban.segment.phrases import (  # noqa: E402
+    PhraseSettings,
+    novelty_offline,
+    pick_phrases_offline,
+)
 from livelaban.segment.wholebody import CloudSampler, describe_offline  # noqa: E402
 
 MODEL_RATE = 30.0

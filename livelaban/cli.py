@@ -193,6 +193,7 @@ def read_truth(path: str, *, rate_hz: float = 30.0) -> list[int]:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
+    from livelaban.errors import ConfigError
     from livelaban.evaluate import (
         boundary_scores,
         flat_scores,
@@ -200,7 +201,6 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         latency_stats,
         table5,
     )
-    from livelaban.errors import ConfigError
     from livelaban.output.events import Boundary, Phrase
 
     pipe, events, cfg = _segment_run(args)

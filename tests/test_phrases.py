@@ -12,8 +12,18 @@ from livelaban.capture.frame import Frame
 from livelaban.config import config_from_dict
 from livelaban.errors import ConfigError, InvariantError
 from livelaban.output.events import Boundary, Phrase, Segment
-from livelaban.segment.phrases import PhrasePicker, PhraseSettings, novelty, pick_phrases_offline
-from livelaban.segment.wholebody import N_COLUMNS, BodyDescriptor, CloudSampler, describe_offline
+from livelaban.segment.phrases import (
+    PhrasePicker,
+    PhraseSettings,
+    novelty,
+    pick_phrases_offline,
+)
+from livelaban.segment.wholebody import (
+    N_COLUMNS,
+    BodyDescriptor,
+    CloudSampler,
+    describe_offline,
+)
 from livelaban.wiring import build_phrase_level, chain_factory
 
 ROOT = Path(__file__).resolve().parents[1]
