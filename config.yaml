@@ -77,7 +77,7 @@ peaks:
   min_gap: 30
 
 phrases:
-  # The phrase level above the gestures (docs/config.md, decision 19): a two-window test over the whole
+  # The phrase level above the gestures (docs/config.md, decision 23): a two-window test over the whole
   # body's posture and movement quality, snapped to the gesture boundaries. false: gestures only.
   enabled: true
   # Frames in each window, the least novelty of a phrase boundary, the frames around it it must top

@@ -1,4 +1,4 @@
-"""The phrase level: a second boundary stream above the gestures, online (decision 19).
+"""The phrase level: a second boundary stream above the gestures, online (decision 23).
 
 Input, per model frame k, the whole-body descriptor row of `livelaban.segment.wholebody` (posture and Effort
 of the marker cloud, no marker names); and, from the segmenter, its final gesture boundaries and how far it
@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from livelaban.config import PhrasesConfig, ResampleConfig
 from livelaban.errors import InvariantError
 from livelaban.output.events import Phrase
 from livelaban.params import check_int, check_number
@@ -73,11 +74,11 @@ def _snap(c: int, gestures: Sequence[int], snap: int) -> int:
 class PhraseSettings:
     """The picker's settings (config.yaml `phrases:`; docs/config.md)."""
 
-    window: int = 60
-    threshold: float = 1.0
-    radius: int = 30
-    min_gap: int = 60
-    snap: int = 15
+    window: int = PhrasesConfig.window
+    threshold: float = PhrasesConfig.threshold
+    radius: int = PhrasesConfig.radius
+    min_gap: int = PhrasesConfig.min_gap
+    snap: int = PhrasesConfig.snap
 
     def __post_init__(self) -> None:
         check_int("phrases.window", self.window, low=2)
@@ -95,7 +96,7 @@ class PhrasePicker:
     which a final phrase boundary can still appear (segments before it know their phrase).
     """
 
-    def __init__(self, settings: PhraseSettings | None = None, *, rate_hz: float = 30.0,
+    def __init__(self, settings: PhraseSettings | None = None, *, rate_hz: float = ResampleConfig.rate_hz,
                  time_origin_s: float = 0.0, performer: str = "0", snap_to_gestures: bool = True) -> None:
         self.settings = settings or PhraseSettings()
         check_number("rate_hz", rate_hz, low=0.0, strict_low=True)
@@ -212,7 +213,7 @@ def novelty_offline(rows: np.ndarray, window: int) -> np.ndarray:
 
 def pick_phrases_offline(rows: np.ndarray, settings: PhraseSettings | None = None, *,
                          gestures: Sequence[tuple[int, int]] = (), settled: Sequence[float] | None = None,
-                         rate_hz: float = 30.0, performer: str = "0", nov: np.ndarray | None = None) -> list[Phrase]:
+                         rate_hz: float = ResampleConfig.rate_hz, performer: str = "0", nov: np.ndarray | None = None) -> list[Phrase]:
     """`PhrasePicker`'s events from a whole take: `rows` `[m, N_COLUMNS]`; `gestures` the final gesture
     boundaries as (frame, model frame at which the phrase level knew it); `settled[k]` the gesture level's
     settled frame as known at frame k (None: no gesture level, nothing snaps). `nov`: the novelty of `rows`

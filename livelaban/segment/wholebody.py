@@ -3,7 +3,7 @@
 The phrase level (`livelaban.segment.phrases`) looks at every marker or joint the stream has, not only the
 arm's five model points, and it must work on any marker set. So nothing here reads a name: the markers are
 a cloud of points, and the descriptor of a model frame is made of quantities that do not change when the
-markers are renumbered or the performer turns about the vertical axis (decision 19):
+markers are renumbered or the performer turns about the vertical axis (decision 23):
 
 | column | what | unit |
 |---|---|---|
@@ -33,6 +33,7 @@ import math
 
 import numpy as np
 
+from livelaban.config import PhrasesConfig, ResampleConfig
 from livelaban.errors import BadFrame
 from livelaban.params import check_int, check_number
 
@@ -94,7 +95,8 @@ class BodyDescriptor:
 
     lag = 0
 
-    def __init__(self, *, up_axis: str = "z", rate_hz: float = 30.0, scale_frames: int = 30) -> None:
+    def __init__(self, *, up_axis: str = "z", rate_hz: float = ResampleConfig.rate_hz,
+                 scale_frames: int = PhrasesConfig.scale_frames) -> None:
         check_number("rate_hz", rate_hz, low=0.0, strict_low=True)
         check_int("scale_frames", scale_frames, low=1)
         self.u, self.h = _axes(up_axis)
@@ -144,8 +146,8 @@ class BodyDescriptor:
         return []
 
 
-def describe_offline(clouds: np.ndarray, *, up_axis: str = "z", rate_hz: float = 30.0,
-                     scale_frames: int = 30) -> np.ndarray:
+def describe_offline(clouds: np.ndarray, *, up_axis: str = "z", rate_hz: float = ResampleConfig.rate_hz,
+                     scale_frames: int = PhrasesConfig.scale_frames) -> np.ndarray:
     """The descriptor of every model frame of `clouds` `[m, n, 3]`: `[m, N_COLUMNS]` (as `BodyDescriptor`)."""
     d = BodyDescriptor(up_axis=up_axis, rate_hz=rate_hz, scale_frames=scale_frames)
     rows = [d.process(c)[0] for c in clouds]
@@ -162,7 +164,7 @@ class CloudSampler:
 
     lag = 0
 
-    def __init__(self, *, rate_hz: float = 30.0) -> None:
+    def __init__(self, *, rate_hz: float = ResampleConfig.rate_hz) -> None:
         check_number("rate_hz", rate_hz, low=0.0, strict_low=True)
         self.rate_hz = float(rate_hz)
         self.reset()
