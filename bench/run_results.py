@@ -179,7 +179,7 @@ def phrase_level_section(base, model) -> list[str]:
                 truth_all += [int(round(t * MODEL_RATE)) + offset for t in sess.truth_s]
                 offset += len(rows) + 10 * int(RATE)  # 10 s apart: no match spans two sessions
         lines.append(_score_line(label, pred_all, truth_all, offset, f"{settings.window - 1 + settings.radius} frames"))
-    lines += ["", _phrase_cost(settings)]
+    cost = _phrase_cost(settings)
     sets = {name: (url, truth) for name, url, truth in truth_sets()}
     beh = "CMU 86_01: behaviour boundaries (Time2State)"
     if beh in sets:
@@ -206,7 +206,7 @@ def phrase_level_section(base, model) -> list[str]:
                   "(the provisional row is reported because the snap onto gesture boundaries is the one design "
                   "step not measured on the spliced sessions). The issue's target, phrase-level F1 ≥ 0.8 at ±0.5 s "
                   f"against the behaviour boundaries: {'met' if f1 >= 0.8 else 'missed'} (F1 {f1:.2f})."]
-    return lines + [""]
+    return lines + ["", cost, ""]
 
 
 def main(argv: list[str] | None = None) -> int:
