@@ -14,7 +14,7 @@ from livelaban.drivers.replay import ReplayDriver
 from oscpeer import Dump, as_dumped, needs_oscdump
 from tinymodel import DEMO, demo_setup
 
-from livelaban.output.events import Boundary, Segment, Status
+from livelaban.output.events import Boundary, Phrase, Segment, Status
 from livelaban.output.osc import OscSink, encode
 from livelaban.pipeline import Pipeline
 from livelaban.segment.histogram import histogram_offline, segment_votes
@@ -82,7 +82,7 @@ def test_oscdump_receives_every_boundary(setup):
     try:
         with OscSink([f"udp://127.0.0.1:{dump.port}"]) as sink:
             pipe, events = _run(setup, sinks=[sink], status_interval_s=0.05)
-        sent = [e for e in events if isinstance(e, (Boundary, Segment))]
+        sent = [e for e in events if isinstance(e, (Boundary, Segment, Phrase))]
         assert len(_finals(events)) >= 3
         got = dump.messages(len(sent) + 0, timeout_s=5.0) if sent else []
         got = [m for m in got if m[0] != "/livelaban/status"]
