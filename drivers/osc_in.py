@@ -29,9 +29,19 @@ import socket
 import time
 
 import numpy as np
-from livelaban.drivers.base import Option, at_least, choice, port, positive
+from livelaban.drivers.base import (
+    ALLOW_HELP,
+    AllowList,
+    Option,
+    at_least,
+    bad_setting,
+    choice,
+    port,
+    positive,
+)
 from livelaban.drivers.live import LiveDriver, close_sockets
-from livelaban.drivers.vmc import OscAssembler, OscMessage, VmcAssembler, numbers
+from livelaban.drivers.osc_codec import OscAssembler, OscMessage, numbers
+from livelaban.drivers.vmc import VmcAssembler
 
 from livelaban.capture.frame import UP_AXES, Frame, StreamInfo
 from livelaban.errors import DriverError
@@ -86,13 +96,13 @@ class MarkerAssembler(OscAssembler):
         max_markers: int = 1024, max_performers: int = 64,
     ) -> None:
         if not isinstance(performer, str):
-            raise DriverError(f"osc: performer must be a string, got {performer!r}")
+            raise bad_setting('osc', f"performer must be a string, got {performer!r}")
         if not (math.isfinite(scale) and scale > 0):
-            raise DriverError(f"osc: scale must be finite and > 0, got {scale!r}")
+            raise bad_setting('osc', f"scale must be finite and > 0, got {scale!r}")
         if up_axis not in UP_AXES:
-            raise DriverError(f"osc: up axis must be one of {UP_AXES}, got {up_axis!r}")
+            raise bad_setting('osc', f"up axis must be one of {UP_AXES}, got {up_axis!r}")
         if max_markers < 1 or max_performers < 1:
-            raise DriverError(f"osc: limits must be >= 1, got {max_markers!r}, {max_performers!r}")
+            raise bad_setting('osc', f"limits must be >= 1, got {max_markers!r}, {max_performers!r}")
         self.performer, self.scale, self.up_axis, self.source = performer, float(scale), up_axis, source
         self.max_markers, self.max_performers = int(max_markers), int(max_performers)
         self.streams: dict[str, StreamInfo] = {}
@@ -289,12 +299,13 @@ class OscInDriver(LiveDriver):
         "queue": Option(at_least(1), 256, "frames waiting for read(); when full the oldest is dropped (counted)"),
         "units": Option(choice(*UNITS_M), None, "markers: unit of the positions sent (m, cm, mm, in; default m); not for vmc"),
         "up": Option(choice(*UP_AXES), None, "markers: the sender's vertical axis (x, y, z; default y); not for vmc"),
+        "allow": Option(AllowList.parse, None, ALLOW_HELP + "; default: any"),
     }
 
     def __init__(self, target: str = "", **opts) -> None:
         o = self.option_values(opts)
         if o["format"] not in FORMATS:
-            raise DriverError(f"osc: format must be one of {FORMATS}, got {o['format']!r}")
+            raise bad_setting('osc', f"format must be one of {FORMATS}, got {o['format']!r}")
         super().__init__(queue_size=o["queue"], watchdog_ms=o["watchdog_ms"], thread_name="livelaban-osc")
         self.host, self.port = _address(target)
         self.format = o["format"]
@@ -302,7 +313,7 @@ class OscInDriver(LiveDriver):
         if self.format == "vmc":
             given = [k for k in ("units", "up") if o[k] is not None]
             if given:
-                raise DriverError(f"osc: {given[0]}= applies to format=markers only (VMC is metres, Y up)")
+                raise bad_setting('osc', f"{given[0]}= applies to format=markers only (VMC is metres, Y up)")
             self.session: VmcAssembler | MarkerAssembler = VmcAssembler(performer=o["performer"] or "0",
                                                                         source=source)
         else:
@@ -311,6 +322,8 @@ class OscInDriver(LiveDriver):
         self.streams = self.session.streams
         for key in self.session.counters:
             self.counters.setdefault(key, 0)
+        self.allow: AllowList | None = o["allow"].resolve("osc") if o["allow"] is not None else None
+        self.counters["foreign"] = 0
         self._sock: socket.socket | None = None
         self._copied_keys = tuple(k for k in self.session.counters if k not in ("frames", "packets"))
         self._copied = operator.itemgetter(*self._copied_keys)
@@ -340,9 +353,16 @@ class OscInDriver(LiveDriver):
         ready, _, _ = select.select([self._sock], [], [], timeout_s)
         if not ready:
             return
+        allow = self.allow
         while True:  # drain: a burst costs one wake-up
             try:
-                dgram = self._sock.recv(65536)
+                if allow is None:
+                    dgram = self._sock.recv(65536)
+                else:
+                    dgram, addr = self._sock.recvfrom(65536)
+                    if addr[0] not in allow:
+                        self.counters["foreign"] += 1
+                        continue
             except (BlockingIOError, InterruptedError):
                 break
             recv_s = time.monotonic()
@@ -373,7 +393,7 @@ def _address(target: str) -> tuple[str, int]:
     try:
         number = port(allow_zero=True)(port_text) if sep else VMC_PORT
     except ValueError:
-        raise DriverError(f"osc: bad port in {target!r}; expected osc://HOST:PORT") from None
+        raise bad_setting('osc', f"bad port in {target!r}; expected osc://HOST:PORT") from None
     try:
         address = socket.gethostbyname(host)
     except OSError as exc:

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from livelaban import __version__
+from livelaban.config import ResampleConfig  # the one source of the defaults
 from livelaban.errors import LivelabanError
 
 
@@ -38,16 +40,6 @@ def _settings(args: argparse.Namespace):
     return Config(), None
 
 
-def _source_url(source: str, *, speed0: bool) -> str:
-    """A driver URL as given, or a file path turned into a replay URL (as fast as possible for offline work)."""
-    from livelaban.drivers.base import installed_drivers
-
-    scheme = source.split(":", 1)[0].lower() if ":" in source else ""
-    if scheme in installed_drivers():
-        return source
-    return f"replay:{source}?speed=0" if speed0 else f"replay:{source}"
-
-
 def _cpu_latency(max_us: int | None):
     """The CPU latency request for a live run (docs/drivers.md, "Latency"), or a no-op context when none is
     asked; whether it holds is said on stderr, and a request the machine refuses does not stop the run."""
@@ -65,16 +57,10 @@ def _cpu_latency(max_us: int | None):
 
 def _segment_run(args: argparse.Namespace, *, keep_trace: bool = False):
     """Run a recording through the whole pipeline as fast as it goes; return (pipeline, events, cfg)."""
-    from livelaban.drivers.base import open_driver
-    from livelaban.pipeline import Pipeline
-    from livelaban.wiring import chain_factory, load_model
+    from livelaban.wiring import load_model, run_offline, source_url
 
     cfg, _ = _settings(args)
-    model = load_model(cfg)
-    with open_driver(_source_url(args.file, speed0=True)) as driver:
-        pipe = Pipeline(driver, chain_factory(cfg, model, keep_trace=keep_trace), [], status_interval_s=1e9,
-                        strict=True)
-        events = list(pipe.run())
+    pipe, events = run_offline(source_url(args.file, speed0=True), cfg, load_model(cfg), keep_trace=keep_trace)
     return pipe, events, cfg
 
 
@@ -85,17 +71,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from livelaban.output.osc import OscSink
     from livelaban.output.printing import PrintSink, status_line
     from livelaban.pipeline import Pipeline
+    from livelaban.stage import Sink
     from livelaban.wiring import chain_factory, load_model, resolve_url
 
     cfg, base = _settings(args)
     url = resolve_url(args.url or cfg.source.url, base)
     model = load_model(cfg)
     targets = args.osc or cfg.osc.targets
-    sinks = [PrintSink(rate_hz=cfg.resample.rate_hz)]
+    sinks: list[Sink] = [PrintSink(rate_hz=cfg.resample.rate_hz)]
     osc = OscSink(targets, prefix=cfg.osc.prefix) if targets else None
     if osc is not None:
         sinks.insert(0, osc)
-    print(f"livelaban: {url} -> OSC {', '.join(targets) or '(none)'}; model {model!r}", file=sys.stderr)
+    print(f"livelaban: {url} -> OSC {', '.join(targets) or '(none)'}; model {model.describe()}", file=sys.stderr)
     max_us = cfg.source.cpu_latency_us
     if args.cpu_latency_us is not None:  # the command line decides; a negative bound there means none
         max_us = args.cpu_latency_us if args.cpu_latency_us >= 0 else None
@@ -124,52 +111,30 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_events(events: list, out, fmt: str) -> None:
-    import csv
-    import json
-    from dataclasses import asdict
-
-    from livelaban.output.events import Boundary, Phrase, Segment
-
-    finals = [e for e in events if isinstance(e, Boundary) and e.status == "final"]
-    segments = [e for e in events if isinstance(e, Segment)]
-    if fmt == "json":
-        def clean(d):
-            return {k: (None if isinstance(v, float) and v != v else v) for k, v in d.items()}
-
-        phrases = [e for e in events if isinstance(e, Phrase) and e.status == "final"]
-        doc = {
-            "boundaries": [clean(asdict(b)) for b in finals],
-            "segments": [clean({**asdict(s), "effort": [None if x != x else x for x in s.effort]}) for s in segments],
-            "phrases": [{"frame": p.frame, "t_s": p.t_s, "decided_at": p.decided_at, "strength": p.strength,
-                         "performer": p.performer, "index": p.index} for p in phrases],
-        }
-        json.dump(doc, out, indent=1)
-        out.write("\n")
-        return
-    w = csv.writer(out)
-    w.writerow(["kind", "performer", "frame", "t_s", "strength", "decided_at", "end_frame", "t_end_s",
-                "space", "time", "weight", "flow"])
-    for b in finals:
-        w.writerow(["boundary", b.performer, b.frame, f"{b.t_s:.4f}", f"{b.strength:.4f}", b.decided_at,
-                    "", "", "", "", "", ""])
-    for sg in segments:
-        w.writerow(["segment", sg.performer, sg.start, f"{sg.t_start_s:.4f}", "", sg.decided_at, sg.end,
-                    f"{sg.t_end_s:.4f}", *(f"{x:.4f}" for x in sg.effort)])
-
-
 def _cmd_segment(args: argparse.Namespace) -> int:
+    from livelaban.output.document import write_events
+
     pipe, events, _ = _segment_run(args)
     fmt = args.format or ("json" if args.output and args.output.endswith(".json") else "csv")
     if args.output:
         with open(args.output, "w", newline="") as out:
-            _write_events(events, out, fmt)
+            write_events(events, out, fmt)
     else:
-        _write_events(events, sys.stdout, fmt)
+        write_events(events, sys.stdout, fmt)
     return 0
 
 
-def read_truth(path: str, *, rate_hz: float = 30.0) -> list[int]:
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from livelaban.batch import run_batch
+
+    cfg, _ = _settings(args)
+    report = run_batch(args.inputs, args.output, cfg, jobs=args.jobs, ray=args.ray, truth_dir=args.truth_dir,
+                       progress=not args.no_progress)
+    print(f"livelaban: {report.describe()}", file=sys.stderr)
+    return 1 if report.count("failed") else 0
+
+
+def read_truth(path: str, *, rate_hz: float = ResampleConfig.rate_hz) -> list[int]:
     """True boundaries from a CSV with a `frame` column (model frames) or a `t_s` column (seconds)."""
     import csv
 
@@ -225,11 +190,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+
+    from livelaban.train.extras import require
+
+    require("matplotlib").use("Agg")
+    plt = require("matplotlib.pyplot")
 
     from livelaban.output.events import Boundary, Phrase
     from livelaban.segment.peaks import dynamic_threshold
@@ -267,19 +233,138 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stop_on_signals(signums) -> tuple[list[bool], dict]:
+    """Handlers that set a flag (the loops end at their next poll and write what they hold), and the previous ones."""
+    import signal
+
+    flag = [False]
+
+    def handler(signum, frame) -> None:
+        flag[0] = True
+
+    previous = {sig: signal.signal(sig, handler) for sig in signums}
+    return flag, previous
+
+
+def _restore_signals(previous: dict) -> None:
+    import signal
+
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
+
+
 def _cmd_record(args: argparse.Namespace) -> int:
+    import signal
+
     from livelaban.drivers.base import open_driver
     from livelaban.drivers.formats.c3d import write_c3d
-    from livelaban.drivers.replay import record_stream
+    from livelaban.drivers.journal import JournalWriter, journal_path
+    from livelaban.drivers.record import record_stream
 
-    with _cpu_latency(args.cpu_latency_us), open_driver(args.url) as driver:
-        rec = record_stream(driver, performer=args.performer, duration_s=args.duration_s, n_frames=args.frames)
-    write_c3d(args.output, rec)
+    if args.recover is not None:
+        return _recover(args)
+    if args.url is None or args.output is None:
+        raise LivelabanError("record: give a driver URL and the .c3d to write (or --recover PATH)")
+    journal = Path(args.journal) if args.journal else journal_path(args.output)
+    # Ctrl-C, a service manager's SIGTERM and a closed terminal's SIGHUP all end the take the same way: the
+    # loop stops at its next poll and the C3D is written from what was received.
+    signums = [signal.SIGINT, signal.SIGTERM] + ([signal.SIGHUP] if hasattr(signal, "SIGHUP") else [])  # no HUP on Windows
+    stopped, previous = _stop_on_signals(signums)
+    try:
+        with _cpu_latency(args.cpu_latency_us), open_driver(args.url) as driver, JournalWriter(journal) as jw:
+            try:
+                rec = record_stream(driver, performer=args.performer, duration_s=args.duration_s,
+                                    n_frames=args.frames, journal=jw, stop=lambda: stopped[0])
+            except LivelabanError:
+                if jw.frames == 0:  # nothing was kept: no journal to leave behind
+                    jw.close()
+                    journal.unlink(missing_ok=True)
+                raise
+    finally:
+        _restore_signals(previous)
+    _write_take(write_c3d, args.output, rec, journal)
+    journal.unlink()
+    how = " (stopped by a signal)" if stopped[0] else ""
     print(
         f"recorded {rec.meta['n_recorded']} frames of {rec.meta['performer']!r} ({rec.meta['n_gaps']} dropped, "
-        f"kept as gaps) at {rec.rate_hz:g} Hz to {args.output}",
+        f"kept as gaps) at {rec.rate_hz:g} Hz to {args.output}{how}",
         file=sys.stderr,
     )
+    return 0
+
+
+def _cmd_effort(args: argparse.Namespace) -> int:
+    import csv
+    import json
+
+    from livelaban.drivers.formats import read_recording
+    from livelaban.effort.span import CLASSES, CandidateRatings, span_frames
+    from livelaban.output.events import FACTORS
+    from livelaban.wiring import load_model, model_points
+
+    cfg, _ = _settings(args)
+    model = load_model(cfg)
+    points = model_points(read_recording(args.file), cfg, side=args.limb)
+    start, end = span_frames(len(points), model.rate_hz, args.start_s, args.end_s)
+    cands = CandidateRatings.of(points, model, min_len=cfg.scorer.min_len, max_len=cfg.scorer.max_len,
+                                start=start, end=end)
+    if args.window_s is None:
+        spans = [(start, end)]
+    else:
+        spans = cands.windows(start, end, int(round(args.window_s * cands.rate_hz)))
+    rows = [cands.span(a, b).as_dict() for a, b in spans]
+    if args.format == "json":
+        print(json.dumps(rows[0] if args.window_s is None else rows, indent=1))
+        return 0
+    head = ["start_s", "end_s", "valid_fraction", "n_segments", *FACTORS]
+    head += [f"{f}_{c}" for f in FACTORS for c in CLASSES]
+    out = csv.writer(sys.stdout, lineterminator="\n")
+    out.writerow(head)
+    for r in rows:
+        out.writerow([f"{r['start_s']:.3f}", f"{r['end_s']:.3f}", f"{r['valid_fraction']:.4f}", r["n_segments"],
+                      *(f"{r['effort'][f]:.6f}" for f in FACTORS),
+                      *(f"{r['ratings'][f][c]:.6f}" for f in FACTORS for c in CLASSES)])
+    return 0
+
+
+def _write_take(write_c3d, output, rec, journal: Path) -> None:
+    """Write the C3D and fsync it, so that the journal can go; a failure (a full disk, a missing directory) is a
+    clear error that leaves the journal where it is. ezc3d reports no failed write, so the file is checked: it
+    must exist and hold at least the points' data (four float32 a marker a frame)."""
+    import os
+
+    problem = None
+    try:
+        write_c3d(output, rec)
+        size = Path(output).stat().st_size
+        if size < 16 * rec.positions.shape[0] * rec.positions.shape[1]:
+            problem = f"the file holds {size} bytes, too few for {rec.positions.shape[0]} frames"
+        else:
+            fd = os.open(output, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+    except OSError as exc:
+        problem = exc.strerror or str(exc)
+    if problem is not None:
+        raise LivelabanError(
+            f"record: cannot write {output}: {problem}; the take ({rec.meta['n_recorded']} frames) is kept in the "
+            f"journal {journal} (`livelaban record --recover {journal}` writes it)"
+        )
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from livelaban.drivers.formats.c3d import write_c3d
+    from livelaban.drivers.record import recover, recover_paths
+
+    journal, output = recover_paths(args.recover, args.output or args.url)
+    rec = recover(journal)
+    _write_take(write_c3d, output, rec, journal)
+    journal.unlink()
+    torn = f"; {rec.meta['torn_bytes']} bytes of a record cut short dropped" if rec.meta["torn_bytes"] else ""
+    print(f"recovered {rec.meta['n_recorded']} frames of {rec.meta['performer']!r} ({rec.meta['n_gaps']} dropped, "
+          f"kept as gaps) at {rec.rate_hz:g} Hz from {journal} to {output}{torn}", file=sys.stderr)
     return 0
 
 
@@ -287,12 +372,17 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
-    from tqdm import tqdm
-
     import livelaban
+    from livelaban.train.extras import require
     from livelaban.train.pipeline import train
 
-    out = Path(args.output) if args.output else Path(livelaban.__file__).parent / "models" / "effort.onnx"
+    tqdm = require("tqdm").tqdm
+    shipped = (Path(livelaban.__file__).parent / "models" / "effort.onnx").resolve()
+    out = Path(args.output) if args.output else Path("effort-quick.onnx" if args.quick else "effort.onnx")
+    if out.resolve() == shipped and not args.force:
+        print(f"livelaban train: {out} is the model shipped in the package; every `run` would use the new one. "
+              "Add --force to replace it.", file=sys.stderr)
+        return 2
     report = Path(args.report) if args.report else out.with_name(f"{out.stem}-report.json")
     bar = tqdm(total=1, desc="train", unit="step", file=sys.stderr)
 
@@ -340,6 +430,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="settings file")
     p.set_defaults(func=_cmd_segment)
 
+    p = sub.add_parser("batch", help="segment every recording of files, folders or globs into OUTDIR (JSON per "
+                                     "file, summary.csv) on a process pool or on Ray; a rerun skips what is done")
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="recordings, folders (recursive) or globs")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="the folder for outputs and summary")
+    p.add_argument("--jobs", type=int, help="worker processes, or Ray actors (default: the CPU count)")
+    p.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
+                   help="run on Ray: alone, a local Ray; --ray=auto or --ray=ray://HOST:10001 joins a cluster")
+    p.add_argument("--config", help="settings file")
+    p.add_argument("--truth-dir", help="true boundaries per file (NAME.boundaries.csv or NAME.csv): eval scores")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(func=_cmd_batch)
+
     p = sub.add_parser("eval", help="boundary error, F1 and latency of a recording against true boundaries")
     p.add_argument("file", help="a recording (or a driver URL)")
     p.add_argument("--truth", required=True, help="CSV with a frame (model frames) or t_s column")
@@ -356,9 +458,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="settings file")
     p.set_defaults(func=_cmd_plot)
 
-    p = sub.add_parser("record", help="write any driver's stream (one performer) to a C3D file")
-    p.add_argument("url", help="driver URL, e.g. natnet://239.255.42.99:1511 or replay:take.trc?speed=0")
-    p.add_argument("output", help="the .c3d file to write")
+    p = sub.add_parser("effort", help="the Effort of a span of a recording (whole file, or fixed windows)")
+    p.add_argument("file", help="a recording (c3d, trc, bvh, ...)")
+    p.add_argument("--start-s", type=float, help="span start, seconds from the first frame (default: 0)")
+    p.add_argument("--end-s", type=float, help="span end, seconds (default: the last frame)")
+    p.add_argument("--limb", choices=["right", "left"], help="the arm to rate (default: markers.side of the config)")
+    p.add_argument("--window-s", type=float, help="one row per window of this many seconds (>= 0.5) over the span")
+    p.add_argument("--format", choices=["json", "csv"], default="json", help="default: json")
+    p.add_argument("--config", help="settings file")
+    p.set_defaults(func=_cmd_effort)
+
+    p = sub.add_parser("record", help="write any driver's stream (one performer) to a C3D file, journaled as it comes")
+    p.add_argument("url", nargs="?", help="driver URL, e.g. natnet://239.255.42.99:1511 or replay:take.trc?speed=0")
+    p.add_argument("output", nargs="?", help="the .c3d file to write")
+    p.add_argument("--journal", metavar="PATH", help="where frames are journaled as they arrive (default: OUTPUT.journal)")
+    p.add_argument("--recover", metavar="PATH",
+                   help="write the C3D a journal holds (PATH: the journal, or the output it was kept for) after a "
+                        "kill or a crash; an optional second argument names the .c3d")
     p.add_argument("--duration-s", type=float, help="stop after this many seconds of wall clock")
     p.add_argument("--frames", type=int, help="stop after this many frames")
     p.add_argument("--performer", help="the performer to record (needed when the stream has several)")
@@ -369,7 +485,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train the Effort model from the generated corpus and export it (ONNX)")
     p.add_argument("--seed", type=int, default=0, help="corpus and training seed (the shipped model: 0)")
     p.add_argument("--quick", action="store_true", help="a small run (fewer performers and variants, < 1 min)")
-    p.add_argument("-o", "--output", help="the .onnx to write (default: the shipped livelaban/models/effort.onnx)")
+    p.add_argument("-o", "--output", help="the .onnx to write (default: ./effort.onnx, ./effort-quick.onnx with --quick); "
+                   "use it with model.path or --config")
+    p.add_argument("--force", action="store_true", help="allow writing over the model shipped in the package")
     p.add_argument("--report", help="the report JSON (default: <output stem>-report.json beside it)")
     p.set_defaults(func=_cmd_train)
     return parser

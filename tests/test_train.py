@@ -6,14 +6,12 @@ import pytest
 from livelaban.cli import main
 from livelaban.effort.model import EffortModel
 from livelaban.train.mlp import MLP, init_mlp
-from livelaban.train.pipeline import (
-    QUICK,
-    TrainSettings,
+from livelaban.train.pipeline import QUICK, TrainSettings, split_performers
+from livelaban.train.selection import (
     balanced_accuracy,
     hidden_size,
     pca_components,
     select_factor,
-    split_performers,
 )
 
 
@@ -100,7 +98,10 @@ def test_quick_training_report(quick_runs):
     rows = rep["n_session_rows"]
     assert rows["miscut"] == QUICK.miscut_sessions * QUICK.miscut_per_session and rows["gestures"] >= 3
     (check,) = rep["check_sessions"]
-    assert check["seed"] == 20_000 and 0.0 <= check["auc"] <= 1.0 and check["n_candidates"] > 600
+    assert check["seed"] == 20_000 and check["n_candidates"] > 600
+    # the rating ranks well-cut candidates above mis-cut ones better than chance (0.5): 0.649 for the quick
+    # model of seed 0 (deterministic, see test_quick_training_is_deterministic)
+    assert 0.6 < check["auc"] <= 1.0
     assert model.meta["accuracy"]["variant_test"] == pytest.approx(avg["variant_test"], abs=1e-4)
 
 
@@ -111,3 +112,25 @@ def test_training_refuses_an_unknown_mis_cut_factor():
 
     with pytest.raises(ValueError, match=r"miscut_factors must name factors .* got \('spce',\)"):
         train(settings=replace(QUICK, miscut_factors=("spce",)))
+
+
+def test_training_never_replaces_the_shipped_model_without_force(tmp_path, monkeypatch, capsys):
+    import hashlib
+    from importlib import resources
+
+    shipped = resources.files("livelaban") / "models" / "effort.onnx"
+    before = hashlib.sha256(shipped.read_bytes()).hexdigest()
+    assert main(["train", "--quick", "--seed", "0", "-o", str(shipped)]) == 2
+    assert "Add --force" in capsys.readouterr().err
+    assert hashlib.sha256(shipped.read_bytes()).hexdigest() == before
+    monkeypatch.chdir(tmp_path)  # the default output is the working directory
+    assert main(["train", "--quick", "--seed", "0"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["effort-quick-report.json", "effort-quick.onnx"]
+    assert hashlib.sha256(shipped.read_bytes()).hexdigest() == before
+
+
+def test_a_model_says_what_it_is(quick_runs):
+    quick = EffortModel.load(quick_runs / "a.onnx").describe()
+    assert "a.onnx" in quick and "QUICK model" in quick and "held-out accuracy 0." in quick
+    shipped = EffortModel.load().describe()
+    assert shipped.startswith("livelaban/models/effort.onnx (shipped), held-out accuracy 0.90") and "QUICK" not in shipped

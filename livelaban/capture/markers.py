@@ -18,11 +18,12 @@ names (sternum) serve both sides. The normaliser then mirrors the left arm onto 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from livelaban.capture.frame import MODEL_POINTS
+from livelaban.config import MarkersConfig  # the one source of the defaults
 from livelaban.errors import BadFrame, ConfigError, MarkerMapError
 
 MAPPED_POINTS = MODEL_POINTS[:4]  # wrist, elbow, shoulder, sternum; the centroid is derived
@@ -205,6 +206,10 @@ class MarkerMap:
     n_markers: int
     sources: dict[str, tuple[str, ...]]
     indices: dict[str, tuple[int, ...]]
+    # derived in __post_init__ (not fields: equality and repr are the five above)
+    _used: np.ndarray = field(init=False, repr=False, compare=False)
+    _members: np.ndarray = field(init=False, repr=False, compare=False)
+    _weights: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # Weights over the used markers: rows wrist, elbow, shoulder, sternum (means of their members) and
@@ -232,8 +237,8 @@ class MarkerMap:
         cls,
         names: Iterable[str],
         *,
-        preset: str = "auto",
-        side: str = "right",
+        preset: str = MarkersConfig.preset,
+        side: str = MarkersConfig.side,
         overrides: Mapping[str, Sequence[str]] | None = None,
     ) -> MarkerMap:
         """Map a stream's marker names to the model's points.

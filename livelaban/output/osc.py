@@ -33,11 +33,12 @@ from urllib.parse import parse_qsl, urlsplit
 from pythonosc import slip
 from pythonosc.osc_message_builder import OscMessageBuilder
 
+from livelaban.config import OscConfig  # the one source of the defaults
 from livelaban.errors import ConfigError, LivelabanError
 from livelaban.output.events import FACTORS, Boundary, Phrase, Segment, Status
 from livelaban.params import check_int, check_number
 
-DEFAULT_PREFIX = "/livelaban"
+DEFAULT_PREFIX = OscConfig.prefix
 BOUNDARY_STATUSES = ("provisional", "final", "retracted")
 STATUS_FPS_VALID, STATUS_LATENCY_VALID = 1, 2  # bits of the status message's valid_mask
 _INT32 = (-(2**31), 2**31 - 1)
@@ -182,6 +183,7 @@ class _UdpTarget:
     """A connected, non-blocking UDP socket; connecting lets Linux report ICMP port-unreachable."""
 
     def __init__(self, url: str, host: str, port: int) -> None:
+        self._addr: tuple
         try:
             family, _, _, _, self._addr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
         except socket.gaierror as exc:
