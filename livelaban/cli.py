@@ -232,6 +232,7 @@ def read_truth(path: str, *, rate_hz: float = ResampleConfig.rate_hz) -> list[in
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
+    from livelaban.errors import ConfigError
     from livelaban.evaluate import (
         boundary_scores,
         by_status,
@@ -240,19 +241,24 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         latency_stats,
         table5,
     )
-    from livelaban.output.events import Boundary
+    from livelaban.output.events import Boundary, Phrase
 
     pipe, events, cfg = _segment_run(args)
     rate = cfg.resample.rate_hz
     truth = read_truth(args.truth, rate_hz=rate)
-    pred = [e.frame for e in events if isinstance(e, Boundary) and e.status == "final"]
+    kind = Phrase if args.level == "phrase" else Boundary
+    if kind is Phrase and not cfg.phrases.enabled:
+        raise ConfigError("eval --level phrase: phrases.enabled is false in the settings")
+    events = [e for e in events if isinstance(e, kind)]
+    pred = [e.frame for e in events if e.status == "final"]
     n_frames = max((c.n_model_frames for c in pipe.chains.values()), default=None)
-    print(f"{args.file}: {len(pred)} boundaries found, {len(truth)} true ({cfg.peaks.method} picker)\n")
+    what = "phrase boundaries found" if kind is Phrase else "boundaries found"
+    print(f"{args.file}: {len(pred)} {what}, {len(truth)} true ({cfg.peaks.method} picker)\n")
     print(format_table5(table5(pred, truth, fps=rate), label=cfg.peaks.method.capitalize()))
     print()
     for key, value in flat_scores(boundary_scores(pred, truth, fps=rate, n_frames=n_frames)).items():
         print(f"{key}: {value:.3f}" if isinstance(value, float) else f"{key}: {value}")
-    for status, st in latency_stats([e for e in events if isinstance(e, Boundary)], fps=rate).items():
+    for status, st in latency_stats(events, fps=rate).items():
         print(f"latency {status}: n {st['n']}, p50 {st['p50_s']:.2f} s, p95 {st['p95_s']:.2f} s, "
               f"max {st['max_s']:.2f} s")
     report = by_status(events, truth, fps=rate, n_frames=n_frames)
@@ -270,7 +276,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     require("matplotlib").use("Agg")
     plt = require("matplotlib.pyplot")
 
-    from livelaban.output.events import Boundary
+    from livelaban.output.events import Boundary, Phrase
     from livelaban.segment.peaks import dynamic_threshold
 
     pipe, events, cfg = _segment_run(args, keep_trace=True)
@@ -287,12 +293,18 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     finals = [e for e in events if isinstance(e, Boundary) and e.status == "final"]
     for i, b in enumerate(finals):
         ax.axvline(b.frame / rate, color="tab:green", lw=1.2, label="boundary" if i == 0 else None)
+    phrases = [e for e in events if isinstance(e, Phrase) and e.status == "final"]
+    for i, p in enumerate(phrases):
+        ax.axvline(p.frame / rate, color="tab:purple", lw=3.0, alpha=0.5, label="phrase" if i == 0 else None)
     if args.truth:
         for i, f in enumerate(read_truth(args.truth, rate_hz=rate)):
             ax.axvline(f / rate, color="k", ls="--", lw=0.8, label="truth" if i == 0 else None)
+    if args.phrase_truth:
+        for i, f in enumerate(read_truth(args.phrase_truth, rate_hz=rate)):
+            ax.axvline(f / rate, color="tab:purple", ls=":", lw=1.2, label="phrase truth" if i == 0 else None)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("votes")
-    ax.set_title(f"{args.file}: boundary histogram ({cfg.peaks.method} picker)")
+    ax.set_title(f"{args.file}: boundary histogram ({cfg.peaks.method} picker), gesture and phrase boundaries")
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(args.output, dpi=120)
@@ -532,6 +544,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="boundary error, F1 and latency of a recording against true boundaries")
     p.add_argument("file", help="a recording (or a driver URL)")
     p.add_argument("--truth", required=True, help="CSV with a frame (model frames) or t_s column")
+    p.add_argument("--level", choices=["gesture", "phrase"], default="gesture",
+                   help="score the gesture boundaries (default) or the phrase boundaries")
     p.add_argument("--config", help="settings file")
     p.set_defaults(func=_cmd_eval)
 
@@ -539,6 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="a recording (or a driver URL)")
     p.add_argument("-o", "--output", required=True, help="the PNG to write")
     p.add_argument("--truth", help="CSV with a frame or t_s column")
+    p.add_argument("--phrase-truth", help="CSV of true phrase boundaries (frame or t_s column)")
     p.add_argument("--config", help="settings file")
     p.set_defaults(func=_cmd_plot)
 

@@ -23,8 +23,10 @@ from livelaban.effort.model import EffortModel
 from livelaban.output import osc
 from livelaban.output.printing import PrintSink
 from livelaban.segment import peaks
+from livelaban.segment.phrases import PhrasePicker, PhraseSettings
 from livelaban.segment.scorer import IncrementalScorer, score_offline
 from livelaban.segment.segmenter import Segmenter
+from livelaban.segment.wholebody import BodyDescriptor, CloudSampler
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "config.yaml"
@@ -96,6 +98,15 @@ MIRRORS = [
     (osc.OscSink, "prefix", "osc.prefix"),
     (PrintSink, "rate_hz", "resample.rate_hz"),
     (cli.read_truth, "rate_hz", "resample.rate_hz"),
+    (PhraseSettings, "window", "phrases.window"),
+    (PhraseSettings, "threshold", "phrases.threshold"),
+    (PhraseSettings, "radius", "phrases.radius"),
+    (PhraseSettings, "min_gap", "phrases.min_gap"),
+    (PhraseSettings, "snap", "phrases.snap"),
+    (PhrasePicker, "rate_hz", "resample.rate_hz"),
+    (BodyDescriptor, "rate_hz", "resample.rate_hz"),
+    (BodyDescriptor, "scale_frames", "phrases.scale_frames"),
+    (CloudSampler, "rate_hz", "resample.rate_hz"),
 ]
 
 

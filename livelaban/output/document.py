@@ -8,7 +8,7 @@ import io
 import json
 from dataclasses import asdict
 
-from livelaban.output.events import Boundary, Segment
+from livelaban.output.events import Boundary, Phrase, Segment
 
 
 def event_record(e) -> dict:
@@ -16,6 +16,8 @@ def event_record(e) -> dict:
     (a segment: its start, final, with its end and Effort); NaN becomes null."""
     if isinstance(e, Boundary):
         d = {"kind": "boundary", **asdict(e)}
+    elif isinstance(e, Phrase):
+        d = {"kind": "phrase", **asdict(e)}
     else:
         d = {"kind": "segment", "frame": e.start, "t_s": e.t_start_s, "decided_at": e.decided_at,
              "status": "final", **asdict(e), "effort": [None if x != x else x for x in e.effort]}
@@ -32,12 +34,15 @@ def write_events(events: list, out, fmt: str, *, all_events: bool = False) -> No
             return {k: (None if isinstance(v, float) and v != v else v) for k, v in d.items()}
 
         if all_events:
-            doc: dict = {"events": [event_record(e) for e in events if isinstance(e, (Boundary, Segment))]}
+            doc: dict = {"events": [event_record(e) for e in events if isinstance(e, (Boundary, Segment, Phrase))]}
         else:
+            phrases = [e for e in events if isinstance(e, Phrase) and e.status == "final"]
             doc = {
                 "boundaries": [clean(asdict(b)) for b in finals],
                 "segments": [clean({**asdict(s), "effort": [None if x != x else x for x in s.effort]})
                              for s in segments],
+                "phrases": [{"frame": p.frame, "t_s": p.t_s, "decided_at": p.decided_at, "strength": p.strength,
+                             "performer": p.performer, "index": p.index} for p in phrases],
             }
         json.dump(doc, out, indent=1)
         out.write("\n")

@@ -7,6 +7,7 @@ must exist (times, strength) makes `encode` raise instead::
 
     <prefix>/boundary  performer:s frame:i t_s:f strength:f decided_at:i status:s
     <prefix>/segment   performer:s start:i end:i t_start:f t_end:f space:f time:f weight:f flow:f valid_mask:i
+    <prefix>/phrase    performer:s frame:i t_s:f strength:f decided_at:i status:s index:i
     <prefix>/status    fps:f frames:i dropped:i malformed:i skipped:i latency_ms:f performers:i valid_mask:i
 
 Targets are ``udp://host:port`` (a connected non-blocking socket, unlike python-osc's `UDPClient`, so
@@ -34,7 +35,7 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 
 from livelaban.config import OscConfig  # the one source of the defaults
 from livelaban.errors import ConfigError, LivelabanError
-from livelaban.output.events import FACTORS, Boundary, Event, Mark, Segment, Status
+from livelaban.output.events import FACTORS, Boundary, Event, Mark, Phrase, Segment, Status
 from livelaban.params import check_int, check_number
 
 DEFAULT_PREFIX = OscConfig.prefix
@@ -128,6 +129,18 @@ def encode(event: Event, *, prefix: str = DEFAULT_PREFIX) -> tuple[str, list[Arg
             _int(event.decided_at, "boundary decided_at"),
             ("s", event.status),
         ]
+    if isinstance(event, Phrase):
+        if event.status not in ("provisional", "final"):
+            raise LivelabanError(f"OSC phrase status: expected provisional or final, got {event.status!r}")
+        return f"{prefix}/phrase", [
+            _str(event.performer, "phrase performer"),
+            _int(event.frame, "phrase frame"),
+            _float(event.t_s, "phrase t_s"),
+            _float(event.strength, "phrase strength"),
+            _int(event.decided_at, "phrase decided_at"),
+            ("s", event.status),
+            _int(event.index, "phrase index"),
+        ]
     if isinstance(event, Segment):
         if len(event.effort) != len(FACTORS):
             raise LivelabanError(f"OSC segment effort: expected {len(FACTORS)} values {FACTORS}, got {event.effort!r}")
@@ -157,7 +170,7 @@ def encode(event: Event, *, prefix: str = DEFAULT_PREFIX) -> tuple[str, list[Arg
         (t_s,), mask = _flagged([event.t_s])
         return f"{prefix}/mark", [_str(event.name, "mark name"), t_s, _int(event.frames, "mark frames"), ("i", mask)]
     raise LivelabanError(
-        f"OSC: cannot encode {type(event).__name__} {event!r}; expected Boundary, Segment, Status or Mark"
+        f"OSC: cannot encode {type(event).__name__} {event!r}; expected Boundary, Segment, Phrase, Status or Mark"
     )
 
 
