@@ -62,6 +62,16 @@ class HashSink:
         pass
 
 
+def osc_hole(port: int = 0):
+    """(a UDP socket on loopback that never reads, an `OscSink` sending to it): `livelaban run`'s OSC output."""
+    from livelaban.output.osc import OscSink
+
+    hole = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    hole.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    hole.bind(("127.0.0.1", port))
+    return hole, OscSink([f"udp://127.0.0.1:{hole.getsockname()[1]}"])
+
+
 class Sampler:
     """Collects the status intervals' p99 and prints a row every `sample_s`."""
 
@@ -96,7 +106,8 @@ def _report(rows, warmup_s: float, pipe, driver, sink: HashSink, offline_hex: st
     c = driver.counters
     print(f"frames {pipe.counters['frames']}, skipped {pipe.counters['skipped']}, chain errors "
           f"{pipe.counters['chain_errors']}, dropped {c.get('dropped', 0)}, malformed {c.get('malformed', 0)}, "
-          f"events {sink.events}, final boundaries {sink.finals}, sink errors {pipe.counters['sink_errors']}")
+          f"overflow {c.get('overflow', 0)}, events {sink.events}, final boundaries {sink.finals}, sink errors "
+          f"{pipe.counters['sink_errors']}")
     if offline_hex is not None:
         same = offline_hex == sink.digest.hexdigest()
         print(f"final boundaries equal to the offline run of the same frames: {'yes' if same else 'NO'} "
@@ -107,15 +118,12 @@ def soak_replay(args) -> int:
     from livelaban.drivers.base import open_driver
 
     from livelaban.config import Config
-    from livelaban.output.osc import OscSink
     from livelaban.pipeline import Pipeline
     from livelaban.wiring import chain_factory, load_model
 
     cfg = Config()
     model = load_model(cfg)
-    hole = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # an OSC peer that never reads
-    hole.bind(("127.0.0.1", 0))
-    osc = OscSink([f"udp://127.0.0.1:{hole.getsockname()[1]}"])
+    hole, osc = osc_hole()
     sink = HashSink()
     url = f"replay:{args.file}?speed={args.speed:g}&loop=1"
     print(f"soak: {url} for {args.minutes:g} min of wall clock ({args.minutes * args.speed:g} min of session); "
@@ -156,6 +164,7 @@ def soak_natnet(args) -> int:
     cfg = Config()
     model = load_model(cfg)
     server = NatNetSoakServer(ROOT / "replay" / "demo.c3d", n_performers=args.performers)
+    hole, osc = osc_hole()
     sink = HashSink()
     print(f"soak: NatNet on loopback, {args.performers} performers at {server.rate_hz:g} Hz for "
           f"{args.minutes:g} min; {model.describe()}; pid {os.getpid()}", flush=True)
@@ -163,14 +172,19 @@ def soak_natnet(args) -> int:
         stop = threading.Event()
         sender = threading.Thread(target=server.serve, args=(stop,), daemon=True)
         sender.start()
-        pipe = Pipeline(driver, chain_factory(cfg, model), [sink], status_interval_s=1.0)
+        pipe = Pipeline(driver, chain_factory(cfg, model), [osc, sink], status_interval_s=1.0)
         sampler = Sampler(pipe, sink, args.sample_s, lambda: server.behind_s())
         for _ in pipe.run(duration_s=args.minutes * 60.0, on_status=sampler):
             pass
         stop.set()
         sender.join(5.0)
-        print(f"server sent {server.sent} frames of data ({server.sent * args.performers} performer frames)")
+        offered = server.performer_frames
+        print(f"server sent {server.sent} frames of data ({offered} performer frames); the loop read "
+              f"{pipe.counters['frames']}: {offered - pipe.counters['frames']} not read (the driver's queue "
+              f"overflow {driver.counters.get('overflow', 0)}, the rest in flight at the end)")
         _report(sampler.rows, args.warmup_s, pipe, driver, sink, None)
+    osc.close()
+    hole.close()
     return 0
 
 
