@@ -123,12 +123,19 @@ class NatNetSoakServer:
             nm.Markers(np.zeros(0, nm.MARKER_DTYPE)), (), (), 0, 0, k / self.rate_hz, ticks, ticks, ticks,
         ), VERSION), len(sets)
 
+    @property
+    def next_frame(self) -> int:
+        """The number of the next frame of data to send (since the (re)start)."""
+        return self._k
+
     def behind_s(self) -> float:
         """How far the sender is behind its schedule: the next frame's due time to now, 0 when on time."""
         return max(0.0, time.monotonic() - self._next_due)
 
     def serve(self, stop: threading.Event) -> None:
-        """Answer the clients and send frames on schedule until `stop` is set."""
+        """Answer the clients and send frames on schedule (from now on) until `stop` is set."""
+        with self._lock:
+            self._t0 = self._next_due = time.monotonic() - self._k / self.rate_hz
         while not stop.is_set():
             wait = self._next_due - time.monotonic()
             with self._lock:

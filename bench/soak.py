@@ -14,6 +14,7 @@ frame, decision frame, strength) of both runs are compared by a running SHA-256 
 `natnet`: a NatNet 3.0 server on loopback (the project's encoder, unicast to the driver's data port) sends
 `--performers` marker sets, each the demo's markers offset in space and time, at the demo's rate, for
 `--minutes`; the loop segments every performer. Same columns, plus the driver's dropped and malformed counts.
+With `--faults` the faults of `bench/soak_faults.py` are injected one after the other during the run.
 
 RSS growth is measured from the first sample after `--warmup-s` (allocator and onnxruntime arenas settle).
 """
@@ -174,6 +175,10 @@ def soak_natnet(args) -> int:
         sender.start()
         pipe = Pipeline(driver, chain_factory(cfg, model), [osc, sink], status_interval_s=1.0)
         sampler = Sampler(pipe, sink, args.sample_s, lambda: server.behind_s())
+        if args.faults:
+            import soak_faults
+
+            faults = soak_faults.start(soak_faults.parse_faults(args.faults), server, pipe, driver, osc, hole)
         for _ in pipe.run(duration_s=args.minutes * 60.0, on_status=sampler):
             pass
         stop.set()
@@ -184,7 +189,7 @@ def soak_natnet(args) -> int:
               f"overflow {driver.counters.get('overflow', 0)}, the rest in flight at the end)")
         _report(sampler.rows, args.warmup_s, pipe, driver, sink, None)
     osc.close()
-    hole.close()
+    (faults.hole if args.faults else hole).close()
     return 0
 
 
@@ -197,6 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--performers", type=int, default=16)
     ap.add_argument("--sample-s", type=float, default=30.0)
     ap.add_argument("--warmup-s", type=float, default=60.0)
+    ap.add_argument("--faults", default="", help="natnet: inject faults, 'all' or a comma list of osc, garbage, "
+                    "restart, vanish, disk (bench/soak_faults.py); the run ends when they are done")
     args = ap.parse_args(argv)
     if args.minutes is None:
         args.minutes = 6.0 if args.mode == "replay" else 60.0

@@ -5,6 +5,9 @@ This is the only module with a clock in it. Policy for bad input, decided here a
 - NaN markers are data, not errors: the resampler bridges short gaps and flags long ones;
 - a silent source (`read` times out) keeps the loop alive: status messages go on, with fps 0;
 - a sink that fails is counted per sink and never stops the loop (OSC targets never raise anyway);
+- a performer's source time going back by more than `REWIND_S` (a restarted server, a new take on the same
+  stream) starts a new take for that performer: its chain is flushed (those events go out first), reset, and
+  fed the frame; counted in `restarts`. A smaller step back (a reordered datagram) stays a skipped `BadFrame`;
 - `EndOfStream` ends the run after flushing every segmenter; any other `DriverError` ends it too.
 """
 
@@ -24,6 +27,7 @@ from livelaban.segment.segmenter import Segmenter
 from livelaban.stage import Sink, Stage
 
 LATENCY_WINDOW = 8192  # frames of latency kept for statistics (a minute at 120 Hz)
+REWIND_S = 1.0  # a performer's time going back by more than this is a new take (docs/decisions.md)
 
 
 @dataclass
@@ -41,6 +45,7 @@ class Chain:
     segmenter: Segmenter
     n_model_frames: int = 0
     first_t_s: float | None = None
+    last_t_s: float | None = None  # the last frame's time the resampler took
 
     @property
     def lag(self) -> int:
@@ -54,6 +59,7 @@ class Chain:
         events: list[Event] = []
         for points in self.marker_map.process(frame.positions):
             events += self._model_frames(self.resampler.process((frame.t_s, points)))
+        self.last_t_s = frame.t_s
         return events
 
     def _model_frames(self, resampled: list[tuple[int, np.ndarray]]) -> list[Event]:
@@ -72,7 +78,7 @@ class Chain:
         """A new take: every stage as built."""
         for stage in (self.marker_map, self.resampler, self.normalizer, self.segmenter):
             stage.reset()
-        self.n_model_frames, self.first_t_s = 0, None
+        self.n_model_frames, self.first_t_s, self.last_t_s = 0, None, None
 
 
 @dataclass
@@ -99,7 +105,8 @@ class Pipeline:
         self.driver, self.make_chain, self.sinks = driver, make_chain, list(sinks)
         self.status_interval_s, self.read_timeout_s, self.clock = status_interval_s, read_timeout_s, clock
         self.chains: dict[str, Chain] = {}
-        self.counters = {"frames": 0, "skipped": 0, "events": 0, "sink_errors": 0, "chain_errors": 0}
+        self.counters = {"frames": 0, "skipped": 0, "events": 0, "sink_errors": 0, "chain_errors": 0,
+                         "restarts": 0}
         # receive-to-done time of the latest frames, a fixed window (a run of days keeps constant memory)
         self.latencies_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self.errors: list[str] = []  # first messages of each kind of skip, for the log
@@ -131,25 +138,33 @@ class Pipeline:
     def step(self, frame: Frame) -> list[Event]:
         """Process one driver frame; return its events (already sent to the sinks)."""
         self.counters["frames"] += 1
+        tail: list[Event] = []  # the events of the take a rewind ended, sent before this frame's
         try:
             chain = self._chain(frame.performer)
             if chain is None:
                 raise BadFrame(f"frame {frame.index}: unknown performer {frame.performer!r}")
+            if chain.last_t_s is not None and frame.t_s < chain.last_t_s - REWIND_S:  # a new take
+                self._note(f"performer {frame.performer!r}: time went back from {chain.last_t_s:.3f} s to "
+                           f"{frame.t_s:.3f} s: a new take")
+                tail = chain.flush()
+                chain.reset()
+                self.counters["restarts"] += 1
+                self._emit(tail)
             events = chain.process(frame)
         except InvariantError:
             raise  # a bug, not bad input: never counted as a skipped frame
         except BadFrame as exc:
             self.counters["skipped"] += 1
             self._note(str(exc))
-            return []
+            return tail
         except LivelabanError as exc:  # e.g. a marker map that cannot be built for a new performer
             if self.strict:
                 raise
             self.counters["chain_errors"] += 1
             self._note(str(exc))
-            return []
+            return tail
         self._emit(events)
-        return events
+        return tail + events
 
     def status(self, window: _Window, elapsed_s: float) -> Status:
         c = self.driver.counters

@@ -198,3 +198,21 @@ def test_one_chain_per_performer_and_one_performers_failure_stops_no_other(setup
         assert repr(mine) == want  # every boundary and segment, provisional and retracted ones too
         assert pipe.chains[who].n_model_frames == len(setup["points"])
     assert len(_finals(single)) >= 3
+
+
+def test_a_source_restart_is_a_new_take_segmented_as_the_two_takes_apart(setup):
+    """The source's clock goes back to 0 mid-stream (a restarted Motive): the first take is flushed, the chain
+    starts again, and the final boundaries are those of the two takes each run on its own; nothing is skipped."""
+    rec = setup["rec"]
+    cut = 1200
+    times = np.array([rec.time_of(k) for k in range(rec.n_frames)])
+    times[cut:] -= times[cut]  # the second take's clock starts at 0 again
+    restarted = dataclasses.replace(rec, times_s=times)
+    first = dataclasses.replace(rec, positions=rec.positions[:cut])
+    second = dataclasses.replace(rec, positions=rec.positions[cut:])
+    pipe, events = _run(setup, driver=ReplayDriver("in-memory", recording=restarted, speed=0.0))
+    apart = [_finals(_run(setup, driver=ReplayDriver("in-memory", recording=r, speed=0.0))[1]) for r in (first, second)]
+    assert pipe.counters["restarts"] == 1 and pipe.counters["skipped"] == 0
+    assert apart[0] and apart[1]
+    assert [(b.frame, b.decided_at, b.strength) for b in _finals(events)] == [
+        (b.frame, b.decided_at, b.strength) for b in apart[0] + apart[1]]
