@@ -5,10 +5,11 @@ and whether (and how soon) frames resumed:
 - ``osc``: the OSC target goes away (its socket closed) for `down_s`, then comes back (rebound on its port);
   resumed when the rebound socket receives a datagram again;
 - ``garbage``: a burst of garbage datagrams to the driver (`NatNetSoakServer.garbage`); resumed when every
-  performer's chain has taken new frames;
+  performer's chain has taken a frame sent after the burst (its source time, not a frame queued before);
 - ``restart``: the NatNet server goes away for `down_s` and comes back counting from frame 0 (a restarted
-  Motive); resumed when every performer's chain has taken frames of the new take;
-- ``vanish``: performer 0 is left out of the frames for `vanish_s`; resumed when its chain takes frames again;
+  Motive); resumed when every performer's chain has started its new take (the loop's `restarts`);
+- ``vanish``: performer 0 is left out of the frames for `vanish_s`; resumed when its chain takes a frame sent
+  after its return;
 - ``disk``: a ``livelaban record`` of performer 0 of the stream in a child process whose file size limit
   (RLIMIT_FSIZE, as a full disk) stops its journal; reported: its exit code and error, the frames its journal
   kept, and ``record --recover`` writing them to a C3D.
@@ -69,17 +70,17 @@ class FaultRunner:
         return (", ".join(f"{k} {c.get(k, 0)}" for k in keys) + f"; loop frames {p['frames']}, skipped "
                 f"{p['skipped']}, restarts {p['restarts']}, chain errors {p['chain_errors']}")
 
-    def _model_frames(self) -> dict[str, int]:
-        return {name: chain.n_model_frames + 10**9 * self.pipe.counters["restarts"]
-                for name, chain in list(self.pipe.chains.items())}
+    def server_time(self) -> float:
+        """The source time of the server's next frame: a chain past it has taken frames sent from now on."""
+        return self.server.next_frame / self.server.rate_hz
 
-    def wait_resumed(self, names, since: dict[str, int] | None = None) -> float | None:
-        """Seconds until every chain in `names` took new model frames (None: not within the timeout)."""
+    def wait_resumed(self, names, t_s: float) -> float | None:
+        """Seconds until every chain in `names` took a frame of source time >= `t_s` (None: not within the
+        timeout): frames sent after the fault reached the segmenter, not frames queued before it."""
         t = time.monotonic()
-        since = since if since is not None else self._model_frames()
         while time.monotonic() - t < RESUME_TIMEOUT_S:
-            now = self._model_frames()
-            if all(now.get(n, -1) > since.get(n, -1) for n in names):
+            chains = self.pipe.chains
+            if all(n in chains and (chains[n].last_t_s or -1.0) >= t_s for n in names):
                 return time.monotonic() - t
             time.sleep(0.05)
         return None
@@ -127,10 +128,10 @@ class FaultRunner:
 
     def fault_garbage(self) -> None:
         before = self.driver.counters.get("malformed", 0)
-        since = self._model_frames()
         n = self.server.garbage(2000)
+        t_s = self.server_time()
         self.say(f"garbage: {n} datagrams sent; {self.counters()}")
-        waited = self.wait_resumed(self.server.names, since)
+        waited = self.wait_resumed(self.server.names, t_s)
         self.say(f"garbage: malformed +{self.driver.counters.get('malformed', 0) - before}")
         self._resumed("garbage", waited)
 
@@ -145,14 +146,14 @@ class FaultRunner:
                 self._resumed("restart", None)
                 return
             time.sleep(0.05)
-        self._resumed("restart", self.wait_resumed(self.server.names))
+        self._resumed("restart", self.wait_resumed(self.server.names, 0.0))
 
     def fault_vanish(self) -> None:
         who = self.server.names[0]
         self.say(f"vanish: {who} out of the frames for {self.vanish_s:g} s; {self.counters()}")
         self.server.vanish(0, self.vanish_s)
         time.sleep(self.vanish_s)
-        self._resumed("vanish", self.wait_resumed([who]))
+        self._resumed("vanish", self.wait_resumed([who], self.server_time()))
 
     def fault_disk(self) -> None:
         from livelaban.drivers.journal import journal_path, read_journal
@@ -162,7 +163,6 @@ class FaultRunner:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         cmd = [sys.executable, "-m", "livelaban.cli", "record", self.server.url, str(out), "--performer",
                self.server.names[0], "--duration-s", "120"]
-        since = self._model_frames()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                                 preexec_fn=file_size_limit(self.fsize))
         self.say(f"disk: `livelaban record` of {self.server.names[0]} with a {self.fsize} byte file size limit "
@@ -180,7 +180,7 @@ class FaultRunner:
         rec = subprocess.run([sys.executable, "-m", "livelaban.cli", "record", "--recover", str(journal)],
                              capture_output=True, text=True, env=env, timeout=120)
         self.say(f"disk: --recover exited {rec.returncode}: {rec.stderr.strip().splitlines()[-1:]}")
-        waited = self.wait_resumed(self.server.names, since)
+        waited = self.wait_resumed(self.server.names, self.server_time())
         self.results["disk"] = proc.returncode not in (0, None) and kept > 0 and rec.returncode == 0
         self._resumed("disk", waited)
         self.results["disk"] = self.results["disk"] and waited is not None
