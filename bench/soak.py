@@ -94,6 +94,15 @@ class Sampler:
             self.last, self.worst_p99 = now, 0.0
 
 
+def run_until_stopped(pipe, minutes: float, sampler) -> None:
+    """`pipe.run` for `minutes`; Ctrl-C (SIGINT) ends it early and the report still follows."""
+    try:
+        for _ in pipe.run(duration_s=minutes * 60.0, on_status=sampler):
+            pass
+    except KeyboardInterrupt:
+        print("soak: stopped by Ctrl-C; the report covers the run so far", flush=True)
+
+
 def _report(rows, warmup_s: float, pipe, driver, sink: HashSink, offline_hex: str | None) -> None:
     after = [r for r in rows if r[0] >= warmup_s]
     if len(after) >= 2:
@@ -139,8 +148,7 @@ def soak_replay(args) -> int:
 
         pipe = Pipeline(driver, chain_factory(cfg, model), [osc, sink], status_interval_s=1.0)
         sampler = Sampler(pipe, sink, args.sample_s, behind)
-        for _ in pipe.run(duration_s=args.minutes * 60.0, on_status=sampler):
-            pass
+        run_until_stopped(pipe, args.minutes, sampler)
         n = pipe.counters["frames"]
     osc.close()
     print(f"offline: the same {n} frames at speed 0 ...", flush=True)
@@ -179,8 +187,7 @@ def soak_natnet(args) -> int:
             import soak_faults
 
             faults = soak_faults.start(soak_faults.parse_faults(args.faults), server, pipe, driver, osc, hole)
-        for _ in pipe.run(duration_s=args.minutes * 60.0, on_status=sampler):
-            pass
+        run_until_stopped(pipe, args.minutes, sampler)
         stop.set()
         sender.join(5.0)
         offered = server.performer_frames
