@@ -14,6 +14,7 @@ frame, decision frame, strength) of both runs are compared by a running SHA-256 
 `natnet`: a NatNet 3.0 server on loopback (the project's encoder, unicast to the driver's data port) sends
 `--performers` marker sets, each the demo's markers offset in space and time, at the demo's rate, for
 `--minutes`; the loop segments every performer. Same columns, plus the driver's dropped and malformed counts.
+With `--faults` the faults of `bench/soak_faults.py` are injected one after the other during the run.
 
 RSS growth is measured from the first sample after `--warmup-s` (allocator and onnxruntime arenas settle).
 """
@@ -62,6 +63,16 @@ class HashSink:
         pass
 
 
+def osc_hole(port: int = 0):
+    """(a UDP socket on loopback that never reads, an `OscSink` sending to it): `livelaban run`'s OSC output."""
+    from livelaban.output.osc import OscSink
+
+    hole = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    hole.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    hole.bind(("127.0.0.1", port))
+    return hole, OscSink([f"udp://127.0.0.1:{hole.getsockname()[1]}"])
+
+
 class Sampler:
     """Collects the status intervals' p99 and prints a row every `sample_s`."""
 
@@ -83,6 +94,15 @@ class Sampler:
             self.last, self.worst_p99 = now, 0.0
 
 
+def run_until_stopped(pipe, minutes: float, sampler) -> None:
+    """`pipe.run` for `minutes`; Ctrl-C (SIGINT) ends it early and the report still follows."""
+    try:
+        for _ in pipe.run(duration_s=minutes * 60.0, on_status=sampler):
+            pass
+    except KeyboardInterrupt:
+        print("soak: stopped by Ctrl-C; the report covers the run so far", flush=True)
+
+
 def _report(rows, warmup_s: float, pipe, driver, sink: HashSink, offline_hex: str | None) -> None:
     after = [r for r in rows if r[0] >= warmup_s]
     if len(after) >= 2:
@@ -96,7 +116,8 @@ def _report(rows, warmup_s: float, pipe, driver, sink: HashSink, offline_hex: st
     c = driver.counters
     print(f"frames {pipe.counters['frames']}, skipped {pipe.counters['skipped']}, chain errors "
           f"{pipe.counters['chain_errors']}, dropped {c.get('dropped', 0)}, malformed {c.get('malformed', 0)}, "
-          f"events {sink.events}, final boundaries {sink.finals}, sink errors {pipe.counters['sink_errors']}")
+          f"overflow {c.get('overflow', 0)}, events {sink.events}, final boundaries {sink.finals}, sink errors "
+          f"{pipe.counters['sink_errors']}")
     if offline_hex is not None:
         same = offline_hex == sink.digest.hexdigest()
         print(f"final boundaries equal to the offline run of the same frames: {'yes' if same else 'NO'} "
@@ -107,15 +128,12 @@ def soak_replay(args) -> int:
     from livelaban.drivers.base import open_driver
 
     from livelaban.config import Config
-    from livelaban.output.osc import OscSink
     from livelaban.pipeline import Pipeline
     from livelaban.wiring import chain_factory, load_model
 
     cfg = Config()
     model = load_model(cfg)
-    hole = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # an OSC peer that never reads
-    hole.bind(("127.0.0.1", 0))
-    osc = OscSink([f"udp://127.0.0.1:{hole.getsockname()[1]}"])
+    hole, osc = osc_hole()
     sink = HashSink()
     url = f"replay:{args.file}?speed={args.speed:g}&loop=1"
     print(f"soak: {url} for {args.minutes:g} min of wall clock ({args.minutes * args.speed:g} min of session); "
@@ -130,8 +148,7 @@ def soak_replay(args) -> int:
 
         pipe = Pipeline(driver, chain_factory(cfg, model), [osc, sink], status_interval_s=1.0)
         sampler = Sampler(pipe, sink, args.sample_s, behind)
-        for _ in pipe.run(duration_s=args.minutes * 60.0, on_status=sampler):
-            pass
+        run_until_stopped(pipe, args.minutes, sampler)
         n = pipe.counters["frames"]
     osc.close()
     print(f"offline: the same {n} frames at speed 0 ...", flush=True)
@@ -156,6 +173,7 @@ def soak_natnet(args) -> int:
     cfg = Config()
     model = load_model(cfg)
     server = NatNetSoakServer(ROOT / "replay" / "demo.c3d", n_performers=args.performers)
+    hole, osc = osc_hole()
     sink = HashSink()
     print(f"soak: NatNet on loopback, {args.performers} performers at {server.rate_hz:g} Hz for "
           f"{args.minutes:g} min; {model.describe()}; pid {os.getpid()}", flush=True)
@@ -163,14 +181,22 @@ def soak_natnet(args) -> int:
         stop = threading.Event()
         sender = threading.Thread(target=server.serve, args=(stop,), daemon=True)
         sender.start()
-        pipe = Pipeline(driver, chain_factory(cfg, model), [sink], status_interval_s=1.0)
+        pipe = Pipeline(driver, chain_factory(cfg, model), [osc, sink], status_interval_s=1.0)
         sampler = Sampler(pipe, sink, args.sample_s, lambda: server.behind_s())
-        for _ in pipe.run(duration_s=args.minutes * 60.0, on_status=sampler):
-            pass
+        if args.faults:
+            import soak_faults
+
+            faults = soak_faults.start(soak_faults.parse_faults(args.faults), server, pipe, driver, osc, hole)
+        run_until_stopped(pipe, args.minutes, sampler)
         stop.set()
         sender.join(5.0)
-        print(f"server sent {server.sent} frames of data ({server.sent * args.performers} performer frames)")
+        offered = server.performer_frames
+        print(f"server sent {server.sent} frames of data ({offered} performer frames); the loop read "
+              f"{pipe.counters['frames']}: {offered - pipe.counters['frames']} not read (the driver's queue "
+              f"overflow {driver.counters.get('overflow', 0)}, the rest in flight at the end)")
         _report(sampler.rows, args.warmup_s, pipe, driver, sink, None)
+    osc.close()
+    (faults.hole if args.faults else hole).close()
     return 0
 
 
@@ -183,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--performers", type=int, default=16)
     ap.add_argument("--sample-s", type=float, default=30.0)
     ap.add_argument("--warmup-s", type=float, default=60.0)
+    ap.add_argument("--faults", default="", help="natnet: inject faults, 'all' or a comma list of osc, garbage, "
+                    "restart, vanish, disk (bench/soak_faults.py); the run ends when they are done")
     args = ap.parse_args(argv)
     if args.minutes is None:
         args.minutes = 6.0 if args.mode == "replay" else 60.0

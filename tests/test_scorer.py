@@ -102,7 +102,10 @@ def test_every_valid_segment_rated_once_and_nan_segments_skipped():
     assert rated == expected - spoiled
     assert sc.n_skipped >= len(spoiled)
     assert model.calls == len(rated)
-    assert sc.prepares and sc.per_variant and model.n_prepared_rows == 400 * sc.n_lengths  # each row once
+    # each row once, and none of an end whose rows are all NaN (nothing could read them: no model call)
+    all_nan = int((~np.isfinite(rows).all(axis=2)).all(axis=1)[1:].sum())  # the first end allocates the cache
+    assert all_nan > 0
+    assert sc.prepares and sc.per_variant and model.n_prepared_rows == (400 - all_nan) * sc.n_lengths
 
 
 def test_reset_then_replay_is_identical():

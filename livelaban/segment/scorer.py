@@ -157,16 +157,19 @@ class IncrementalScorer:
             raise InvariantError(f"feature ends must be consecutive: expected {self._next_end}, got {end}")
         rows = np.asarray(rows, dtype=np.float32)
         slot = end % self.n_ends
+        valid = np.isfinite(rows).all(axis=1)
         if self._cache is None:  # [n_ends, n_lengths (, N), K]: one slot of prepared rows per end
             first = self.model.prepare(rows) if self.prepares else rows
             self._cache = np.full((self.n_ends, *first.shape), np.nan, dtype=np.float32)
             self._flat = self._cache.reshape(-1, first.shape[-1])  # per variant: row r's slice k at r * N + k
             self._cache[slot] = first
+        elif not valid.any():  # an occluded end: no segment reads its rows (each must be valid), so no model call
+            self._cache[slot] = np.nan
         elif self.prepares:
             self.model.prepare(rows, out=self._cache[slot])  # written in place
         else:
             self._cache[slot] = rows
-        self._valid[slot * self.n_lengths : (slot + 1) * self.n_lengths] = np.isfinite(rows).all(axis=1)
+        self._valid[slot * self.n_lengths : (slot + 1) * self.n_lengths] = valid
         self._next_end = end + 1
         self._held = min(self._held + 1, self.n_ends)
         e0 = end - self.max_shift
