@@ -100,7 +100,7 @@ PHRASES = "livelaban phrase level"
 
 
 def phrase_run(events, gesture: PeerRun) -> PeerRun:
-    """livelaban's final phrase boundaries of the same run (decision 25), for the behaviour-level tables; the
+    """livelaban's final phrase boundaries of the same run (decision 28), for the behaviour-level tables; the
     per-frame cost is the gesture level's (the phrase level's own is in docs/results.md)."""
     from livelaban.output.events import Phrase
 

@@ -190,7 +190,7 @@ def _phrase_cost(settings) -> str:
 
 
 def phrase_level_section(base, model) -> list[str]:
-    """The phrase level (decision 25): spliced sessions (tuning and held out) and CMU 86_01 as a check."""
+    """The phrase level (decision 28): spliced sessions (tuning and held out) and CMU 86_01 as a check."""
     from bench.phrase_sessions import make_sessions
     from bench.tune_phrases import MODEL_RATE, session_rows
     from livelaban.evaluate import latency_stats
@@ -203,7 +203,7 @@ def phrase_level_section(base, model) -> list[str]:
     head = ["| data | true / found | F1 at ±0.25 / 0.5 / 1 s | P / R at ±0.5 s | mean error ±0.5 s (frames) "
             "| decision latency p50 |", "|---|---|---|---|---|---|"]
     lines = ["## Phrase level", "",
-             f"The phrase picker (`livelaban/segment/phrases.py`, decision 25) with the defaults of `config.yaml` "
+             f"The phrase picker (`livelaban/segment/phrases.py`, decision 28) with the defaults of `config.yaml` "
              f"`phrases:` (window {ph.window}, threshold {ph.threshold:g}, radius {ph.radius}, min_gap "
              f"{ph.min_gap}, snap {ph.snap}). window, threshold and radius were chosen by `python "
              f"bench/tune_phrases.py` on spliced sessions of seeds 1 and 2 (`bench/phrase_sessions.py`: pieces of "

@@ -1,4 +1,4 @@
-"""The phrase level: a second boundary stream above the gestures, online (decision 25).
+"""The phrase level: a second boundary stream above the gestures, online (decision 28).
 
 Input, per model frame k, the whole-body descriptor row of `livelaban.segment.wholebody` (posture and Effort
 of the marker cloud, no marker names); and, from the segmenter, its final gesture boundaries and how far it

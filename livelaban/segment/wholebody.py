@@ -3,7 +3,7 @@
 The phrase level (`livelaban.segment.phrases`) looks at every marker or joint the stream has, not only the
 arm's five model points, and it must work on any marker set. So nothing here reads a name: the markers are
 a cloud of points, and the descriptor of a model frame is made of quantities that do not change when the
-markers are renumbered or the performer turns about the vertical axis (decision 25):
+markers are renumbered or the performer turns about the vertical axis (decision 28):
 
 | column | what | unit |
 |---|---|---|
