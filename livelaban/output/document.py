@@ -53,13 +53,14 @@ def write_events(events: list, out, fmt: str, *, all_events: bool = False) -> No
                 "space", "time", "weight", "flow", *status])
 
     def row(e) -> list:
-        if isinstance(e, Boundary):
-            return ["boundary", e.performer, e.frame, f"{e.t_s:.4f}", f"{e.strength:.4f}", e.decided_at,
+        if isinstance(e, (Boundary, Phrase)):
+            kind = "boundary" if isinstance(e, Boundary) else "phrase"
+            return [kind, e.performer, e.frame, f"{e.t_s:.4f}", f"{e.strength:.4f}", e.decided_at,
                     "", "", "", "", "", "", *([e.status] if all_events else [])]
         return ["segment", e.performer, e.start, f"{e.t_start_s:.4f}", "", e.decided_at, e.end,
                 f"{e.t_end_s:.4f}", *(f"{x:.4f}" for x in e.effort), *(["final"] if all_events else [])]
 
-    ordered = [e for e in events if isinstance(e, (Boundary, Segment))] if all_events else [*finals, *segments]
+    ordered = [e for e in events if isinstance(e, (Boundary, Segment, Phrase))] if all_events else [*finals, *segments]
     for e in ordered:
         w.writerow(row(e))
 
