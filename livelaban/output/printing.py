@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from livelaban.config import ResampleConfig  # the one source of the defaults
-from livelaban.output.events import Boundary, Event, Mark, Segment, Status
+from livelaban.output.events import Boundary, Event, Mark, Phrase, Segment, Status
 
 
 class PrintSink:
@@ -28,6 +28,14 @@ class PrintSink:
             line = (
                 f"segment  performer {event.performer}  frames {event.start}-{event.end}  "
                 f"t {event.t_start_s:.2f}-{event.t_end_s:.2f} s  effort (space time weight flow) {eff}"
+            )
+        elif isinstance(event, Phrase):
+            late = event.lag / self.rate_hz
+            index = f"  phrase {event.index}" if event.status == "final" else ""
+            line = (
+                f"phrase   {event.status:<11} performer {event.performer}  frame {event.frame:6d}  "
+                f"t {event.t_s:8.2f} s  strength {event.strength:7.2f}  decided at {event.decided_at} "
+                f"(+{late:.2f} s){index}"
             )
         elif isinstance(event, Mark):
             line = f"mark     {event.name!r}  t {event.t_s:8.2f} s  after {event.frames} frames"
