@@ -287,3 +287,48 @@ def test_progress_shows_files_failed_and_rate_and_runs_without_tqdm(monkeypatch,
     quiet.update(Job("/a.c3d", "a.c3d", "0", 1), JobResult("a.c3d", True, frames=5))
     quiet.close()
     assert quiet.bar is None and capsys.readouterr().err == "" and quiet.frames == 5
+
+
+def _spawned_workers() -> list[int]:
+    """PIDs of this process's pool workers (spawned children running `spawn_main`, not the resource tracker)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (proc / "cmdline").read_bytes()
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == os.getpid() and b"spawn_main" in cmdline:
+            pids.append(int(proc.name))
+    return pids
+
+
+def test_a_worker_killed_mid_run_loses_no_file(archive, pool_run, tmp_path):
+    """SIGKILL one worker (as the OOM killer would) while it segments: the files it had are retried in a fresh
+    pool, and every file ends as it does in an undisturbed run, byte for byte."""
+    import threading
+
+    root, cfg_file = archive
+    pool_out, pool_report = pool_run
+    killed: list[int] = []
+
+    def kill_one_busy_worker() -> None:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not killed:
+            workers = _spawned_workers()
+            if workers:
+                time.sleep(1.5)  # past start-up: the worker has a file in hand
+                os.kill(workers[0], signal.SIGKILL)
+                killed.append(workers[0])
+            time.sleep(0.05)
+
+    killer = threading.Thread(target=kill_one_busy_worker, daemon=True)
+    killer.start()
+    report = run_batch([str(root)], tmp_path / "out", load_config(cfg_file), jobs=2, progress=False)
+    killer.join()
+    assert killed, "no worker was seen"
+    assert {r["file"]: r["status"] for r in report.rows} == {r["file"]: r["status"] for r in pool_report.rows}
+    for name in GOOD:
+        assert (tmp_path / "out" / f"{name}.json").read_bytes() == (pool_out / f"{name}.json").read_bytes()
