@@ -56,8 +56,8 @@ scorer:
 
 peaks:
   # threshold: the paper's pair of dynamic thresholds; extrema: pruned local maxima/minima (both as in
-  # the paper, for reproduction); causal: the fast final picker, the paper's pair of thresholds on a
-  # past-only moving average (peaks.causal), decided by the fall that ends a peak, no look-ahead.
+  # the paper, for reproduction); causal: the fast final picker (peaks.causal), past bins only and a
+  # fall made certain by the votes still to come.
   method: threshold
   # Bins in the moving average that makes the dynamic threshold (paper: 100).
   window: 100
@@ -81,11 +81,20 @@ peaks:
   # peak, within half a second) or same (the final picker's method on the end votes, scaled by
   # provisional_scale, about 3 s late).
   provisional_method: causal
-  # The fast final picker (method: causal): window (past bins in the average), min_peak, locate as above.
+  # The fast final picker (method: causal), on every vote: a bin higher than the `pre` bins before it and
+  # the `fall` bins after it, the last of those at least `drop` lower, more than min_peak / 2 above the mean
+  # of the last `window` bins, at least min_gap after the last one; reported `shift` frames later. The
+  # segmenter bounds the bins after a final peak by the votes still to come, so a peak is decided as soon
+  # as it is final and its fall is certain (at once, for most): 3.6 s after its frame.
   causal:
     window: 70
-    min_peak: 4.0
-    locate: centroid
+    min_peak: 2.0
+    pre: 10
+    fall: 8
+    min_gap: 20
+    locate: max
+    drop: 4.0
+    shift: 2
   # The fast provisional picker on the end votes: a bin higher than the `pre` bins before it and the
   # `fall` bins after it, the last of those at least `drop` lower, more than min_peak / 2 above the mean
   # of the last `window` bins, at least min_gap after the last one (the first stays); reported `shift`

@@ -113,9 +113,40 @@ CAUSAL_GRID = {  # `CausalPicker` keys (the fast provisional picker, end votes)
     "window": (100,), "min_peak": (0.0, 4.0, 8.0), "pre": (5, 20, 45), "fall": (1, 2, 3), "drop": (0.0, 1.0, 2.0, 4.0),
     "min_gap": (15, 30), "shift": (0, 2, 4, 6, 8, 10, 12), "locate": ("max",),
 }
-PAST_GRID = {  # the fast final picker: the paper's dual threshold on a past-only average (all votes)
-    "window": (30, 50, 70, 100), "min_peak": (0.0, 2.0, 4.0, 8.0, 12.0, 16.0), "locate": ("max", "centroid"),
+FINAL_GRID = {  # `CausalPicker` keys (the fast final picker, every vote, looking ahead)
+    "window": (50, 70, 100), "min_peak": (0.0, 2.0, 4.0), "pre": (10, 20, 30), "fall": (3, 5, 8, 12),
+    "drop": (0.0, 2.0, 4.0), "min_gap": (15, 20, 30), "shift": (0, 2, 4, 6, 8), "locate": ("max",),
 }
+
+
+def open_bounds(starts, ends, weights, n: int, cfg):
+    """`bounds(d)` for `causal_peaks`: the bins after the first d final ones as the segmenter shows them to
+    the final picker (their votes so far, and at most every vote still to come), from the rated segments."""
+    from livelaban.segment.histogram import histogram_offline, segment_votes
+
+    sc, sw = cfg.scorer, cfg.scorer.start_weight
+    n_seg = sc.max_len - sc.min_len + 1
+    keep = np.asarray(weights) > 0
+    s, e, w = np.asarray(starts)[keep], np.asarray(ends)[keep], np.asarray(weights)[keep]
+    end_votes = histogram_offline(segment_votes(s, e, w, start_weight=0.0), n)
+    by_start: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    order = np.argsort(s, kind="stable")
+    for q, idx in zip(*np.unique(s[order], return_index=True)):
+        stop = idx + int((s[order] == q).sum())
+        by_start[int(q)] = (e[order][idx:stop], w[order][idx:stop])
+
+    def bounds(d: int):
+        rated = d - 1 + sc.max_len  # the newest segment end rated when bin d - 1 has just become final
+        low, high = [], []
+        for q in range(d, d + 12):
+            ee, ww = by_start.get(q, (np.empty(0), np.empty(0)))
+            lo = (end_votes[q] if q <= rated and q < n else 0.0) + sw * float(ww[ee <= rated].sum())
+            to_come = min(n_seg, max(0, sc.max_len - max(rated - q, sc.min_len - 1)))
+            low.append(lo)
+            high.append(lo + sw * to_come + (n_seg if q > rated else 0))
+        return low, high
+
+    return bounds
 
 
 def tune_causal(sessions, cfg) -> None:
@@ -124,7 +155,7 @@ def tune_causal(sessions, cfg) -> None:
     from livelaban.config import replace_in
     from livelaban.evaluate import boundary_scores
     from livelaban.segment.histogram import histogram_offline, segment_votes
-    from livelaban.segment.peaks import causal_peaks, make_pickers, threshold_peaks
+    from livelaban.segment.peaks import causal_peaks, make_pickers
     from livelaban.segment.scorer import classify
 
     fps = cfg.resample.rate_hz
@@ -151,11 +182,22 @@ def tune_causal(sessions, cfg) -> None:
         print(f"paper's {method} picker (config.yaml): final F1@0.5s {f[0]:.3f}, error {f[1]:.1f} frames; "
               f"provisional F1@0.5s {p[0]:.3f}, error {p[1]:.1f} frames")
     rows = []
-    for values in itertools.product(*PAST_GRID.values()):
-        kw = dict(zip(PAST_GRID, values))
-        rows.append((*rate([[b for b, _ in threshold_peaks(h[0], centred=False, **kw)] for h in hists]), kw))
+    for values in itertools.product(*FINAL_GRID.values()):
+        kw = dict(zip(FINAL_GRID, values))
+        rows.append((*rate([[b for b, _, _ in causal_peaks(h[0], **kw)] for h in hists]), kw))
     f1, err, kw = choose(rows)
-    print(f"peaks.causal (final, past-only dual threshold, lag 0): {kw}: F1@0.5s {f1:.3f}, error {err:.1f} frames")
+    from livelaban.effort.features import FeatureStream
+
+    lag = FeatureStream(select=np.arange(1)).lag
+    lat = []  # decision frame minus reported frame, looking ahead as the segmenter does
+    for (starts, ends, ratings, n, _), (full, _, _, _) in zip(sessions, hists):
+        w = classify(ratings, vote=cfg.scorer.vote, confidence=cfg.scorer.confidence)
+        for f, _, at in causal_peaks(full, **kw, bounds=open_bounds(starts, ends, w, n, cfg)):
+            if at < n:
+                lat.append(at + cfg.scorer.max_len + cfg.scorer.max_shift + lag - f)
+    lat_s = np.asarray(lat) / fps
+    print(f"peaks.causal (final, every vote, looking ahead): {kw}: F1@0.5s {f1:.3f}, error {err:.1f} frames; "
+          f"decided {np.median(lat_s):.2f} s (p50) / {np.percentile(lat_s, 95):.2f} s (p95) after the reported frame")
     rows = []
     for values in itertools.product(*CAUSAL_GRID.values()):
         kw = dict(zip(CAUSAL_GRID, values))

@@ -59,17 +59,9 @@ class ScorerConfig:
 
 
 @dataclass(frozen=True)
-class CausalThresholdConfig:
-    """The fast final picker (`peaks.method: causal`): the paper's dual threshold on a past-only average."""
-
-    window: int = 70
-    min_peak: float = 4.0
-    locate: Literal["max", "centroid"] = "centroid"
-
-
-@dataclass(frozen=True)
 class CausalPeaksConfig:
-    """The fast provisional picker (`peaks.provisional_method: causal`; `livelaban.segment.peaks.causal`)."""
+    """A fast picker (`livelaban.segment.peaks.causal`): the provisional one (`peaks.causal_provisional`,
+    these defaults) and the final one (`peaks.causal`, `FAST_FINAL`)."""
 
     window: int = 100
     min_peak: float = 0.0
@@ -79,6 +71,10 @@ class CausalPeaksConfig:
     locate: Literal["max", "centroid"] = "max"
     drop: float = 0.0
     shift: int = 6
+
+
+FAST_FINAL = CausalPeaksConfig(window=70, min_peak=2.0, pre=10, fall=8, min_gap=20, locate="max", drop=4.0,
+                               shift=2)  # chosen by `python bench/tune_segmenter.py --only causal` (seeds 1-4)
 
 
 @dataclass(frozen=True)
@@ -92,7 +88,7 @@ class PeaksConfig:
     locate: Literal["max", "centroid"] = "centroid"
     min_gap: int = 30
     provisional_method: Literal["same", "causal"] = "causal"
-    causal: CausalThresholdConfig = field(default_factory=CausalThresholdConfig)
+    causal: CausalPeaksConfig = FAST_FINAL
     causal_provisional: CausalPeaksConfig = field(default_factory=CausalPeaksConfig)
 
 

@@ -9,13 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from livelaban.errors import ConfigError, InvariantError
-from livelaban.segment.peaks import (
-    CausalPicker,
-    ThresholdPicker,
-    causal_peaks,
-    dynamic_threshold,
-    threshold_peaks,
-)
+from livelaban.segment.peaks import CausalPicker, causal_peaks
 
 SEEDED = settings(max_examples=150, derandomize=True, deadline=None)
 
@@ -116,31 +110,56 @@ def test_stream_contract():
         CausalPicker(locate="mid")
 
 
+def _bounds_of(hist, spread):
+    """Valid, shrinking bounds: bin q, when bins < d are final, lies within ± (q − d + 1) × spread[q] of
+    its value (a bin further from finality has more votes to come), clipped at 0 from below."""
+    def bounds(d):
+        q = np.arange(d, min(d + 12, hist.size))
+        width = (q - d + 1) * spread[q]
+        return np.maximum(0.0, hist[q] - width).tolist(), (hist[q] + width).tolist()
+    return bounds
+
+
+def _online_ahead(picker, hist, bounds):
+    out = []
+    for i, v in enumerate(hist):
+        out += [(f, h, i) for f, h in picker.process(i, float(v))]
+        if i + 1 < hist.size:
+            low, high = bounds(i + 1)
+            out += [(f, h, i) for f, h in picker.look_ahead(i + 1, low, high)]
+    return out + [(f, h, len(hist)) for f, h in picker.flush()]
+
+
 @SEEDED
-@given(hist=any_hist, window=st.sampled_from([2, 5, 30, 100]), min_peak=st.sampled_from([0.0, 4.0, 12.0]),
-       locate=st.sampled_from(["max", "centroid"]))
-def test_past_only_threshold_online_equals_offline_with_no_lag(hist, window, min_peak, locate):
-    """The paper's dual threshold on a past-only moving average (the fast final picker): lag 0, each
-    boundary decided by the bin that closes its excursion, online equal to offline."""
-    picker = ThresholdPicker(window=window, min_peak=min_peak, locate=locate, centred=False)
-    assert picker.lag == 0
-    offline = threshold_peaks(hist, window=window, min_peak=min_peak, locate=locate, centred=False)
-    online = _online(picker, hist)
-    assert [(f, h) for f, h, _ in online] == offline
-    mean = dynamic_threshold(hist, window=window, centred=False)
-    for f, h, at in online:  # decided by the first bin below the lower threshold after the peak (or the end)
-        if at < len(hist):
-            assert hist[at] < mean[at] - min_peak / 2 and at > f - (window // 2 if locate == "centroid" else 0)
-        if locate == "max":
-            assert all(hist[q] >= mean[q] - min_peak / 2 for q in range(f, min(at, len(hist))))
-    if len(hist):
-        assert mean[-1] == pytest.approx(hist[-window:].mean())
+@given(hist=any_hist, kw=shapes, spread=st.sampled_from([0.0, 0.5, 2.0, 50.0]))
+def test_looking_ahead_decides_the_same_boundaries_sooner(hist, kw, spread):
+    """With bounds on the open bins (`look_ahead`), online equals the offline reference given the same
+    bounds, boundaries and decision bins; the boundaries are those without bounds, each decided no later
+    (0 to `fall` bins after its peak); exact bounds (spread 0) decide every one at its own bin but for the
+    centroid, which waits for the bins after the peak."""
+    spreads = np.full(max(1, hist.size), spread)
+    bounds = _bounds_of(hist, spreads)
+    online = _online_ahead(CausalPicker(**kw), hist, bounds)
+    offline = causal_peaks(hist, **kw, bounds=bounds)
+    assert online == offline
+    plain = causal_peaks(hist, **kw)
+    assert [(f, h) for f, h, _ in offline] == [(f, h) for f, h, _ in plain]
+    for (f, _, at), (_, _, at_plain) in zip(offline, plain):
+        assert at <= at_plain
+        if spread == 0.0 and kw["locate"] == "max" and at_plain < len(hist):
+            assert at == f - kw["shift"]  # decided at its own bin: nothing after it can rise to it
 
 
-def test_past_only_threshold_by_hand():
-    hist = np.array([0.0, 0, 0, 6, 8, 3, 0, 0, 0, 0])
-    # window 4, min_peak 2: bin 3 (6) > mean(0, 0, 0, 6) + 1 = 2.5 opens; bin 5 (3) vs mean(0, 6, 8, 3) − 1 = 3.25
-    # closes: the boundary is bin 4 (8), decided at bin 5, one bin after the peak (the centred picker: 3 + 2)
-    assert threshold_peaks(hist, window=4, min_peak=2.0, centred=False) == [(4, 8.0)]
-    picker = ThresholdPicker(window=4, min_peak=2.0, centred=False)
-    assert [(b, at) for at, v in enumerate(hist) for b in picker.process(at, v)] == [((4, 8.0), 5)]
+def test_looking_ahead_by_hand_and_a_broken_bound():
+    hist = np.array([0.0, 0, 9, 5, 4, 1, 0, 0])
+    kw = {"window": 4, "min_peak": 2.0, "pre": 2, "fall": 3, "min_gap": 0}
+    picker = CausalPicker(**kw)
+    for i in range(3):  # bins 0 .. 2 final
+        assert picker.process(i, hist[i]) == []
+    assert picker.look_ahead(3, [5.0, 4.0, 1.0], [9.0, 5.0, 2.0]) == []  # bin 3 may still reach 9
+    assert picker.look_ahead(3, [5.0, 4.0, 1.0], [8.5, 5.0, 2.0]) == [(2, 9.0)]  # it cannot: decided at bin 2
+    assert causal_peaks(hist, **kw) == [(2, 9.0, 5)]  # without bounds: 3 bins later
+    with pytest.raises(InvariantError, match="outside the bounds"):
+        picker.process(3, 8.75)  # the bin ended above what the bounds allowed: a broken contract
+    with pytest.raises(InvariantError, match="next bin to come is 0"):
+        CausalPicker(**kw).look_ahead(3, [0.0], [1.0])

@@ -336,7 +336,8 @@ def test_pickers_from_config():
 
     assert isinstance(prov, CausalPicker) and (prov.lag, prov.shift) == (1, 6) and final.lag == 50 + 29
     final, prov = make_pickers(config_from_dict({"peaks": {"method": "causal"}}).peaks)
-    assert isinstance(final, ThresholdPicker) and not final.centred and final.lag == 0 and final.window == 70
+    assert isinstance(final, CausalPicker) and final.ahead == final.fall == 8 and final.window == 70
+    assert isinstance(prov, CausalPicker) and prov.shift == 6  # the provisional picker stays the end votes' one
 
 
 def test_pruned_extrema_alternate_and_differ_by_prune(paper_hist):

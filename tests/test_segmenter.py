@@ -224,7 +224,9 @@ def test_start_weight_online_equals_offline(model):
 def test_causal_pickers_online_equal_offline_with_decision_frames(model, locate):
     """The fast pickers through the whole segmenter: final boundaries on every vote and provisional ones on
     the end votes are the offline references' (`causal_peaks`), each decided at the model frame that the
-    reference's decision bin and the stated lags give: bin + fall + bin lag + feature lag."""
+    reference's decision bin and the stated lags give: decision bin + bin lag + feature lag. The final
+    picker looks ahead (bounds from the votes still to come): its reference is given the same bounds,
+    computed here from the offline ratings, and decides some boundaries before the bins after them are final."""
     from livelaban.segment.histogram import segment_votes
     from livelaban.segment.peaks import CausalPicker, causal_peaks
     from livelaban.segment.scorer import classify
@@ -233,7 +235,7 @@ def test_causal_pickers_online_equal_offline_with_decision_frames(model, locate)
     final_kw = {"window": 100, "min_peak": 10.0, "pre": 5, "fall": 2, "min_gap": 20, "locate": locate}
     prov_kw = {"window": 60, "min_peak": 4.0, "pre": 3, "fall": 3, "min_gap": 20, "locate": locate}
     seg = _segmenter(model, CausalPicker(**final_kw), CausalPicker(**prov_kw))
-    assert seg.final_lag == seg.features.lag + seg.final_bin_lag + 2
+    assert seg.final_lag == seg.features.lag + seg.final_bin_lag  # looking ahead: from the peak's finality
     assert seg.provisional_lag == seg.features.lag + seg.end_bin_lag + 3
     events = _feed(seg, points)
     last = len(points) - 1
@@ -253,15 +255,31 @@ def test_causal_pickers_online_equal_offline_with_decision_frames(model, locate)
     def got(status):
         return [(e.frame, e.strength, e.decided_at) for e in events if isinstance(e, Boundary) and e.status == status]
 
-    finals = expected(causal_peaks(hist, **final_kw), seg.final_bin_lag)
+    starts, ends = np.array([k[0] for k in keys]), np.array([k[1] for k in keys])
+    start_votes = histogram_offline(segment_votes(starts, ends, w, start_weight=1.0), n_ends) - end_hist
+    m, n_seg = seg.scorer.max_shift, seg.scorer.n_segments
+
+    def bounds(d):  # bins d .. d + fall - 1 when bins < d are final: at feature end d - 1 + final_bin_lag
+        rated = d - 1 + seg.final_bin_lag - m
+        low, high = [], []
+        for q in range(d, d + final_kw["fall"]):
+            late = (starts == q) & (ends > rated)  # start votes not in yet
+            low.append(end_hist[q] * (q <= rated) + start_votes[q] - w[late].sum())
+            high.append(low[-1] + min(n_seg, max(0, 100 - max(rated - q, 19))) + n_seg * (q > rated))
+        return low, high
+
+    finals = expected(causal_peaks(hist, **final_kw, bounds=bounds), seg.final_bin_lag)
     provs = expected(causal_peaks(end_hist, **prov_kw), seg.end_bin_lag)
     assert got("final") == finals and len(finals) >= 3
     assert got("provisional") == provs and len(provs) >= 3
-    # the fixed lag, stated: every boundary not confirmed by the end of the stream is decided exactly then
-    # (relative to its peak bin; the centroid may sit a few bins either side)
-    for f, _, at in finals:
-        if at < last:
-            assert abs(at - f - seg.final_lag) <= (2 if locate == "centroid" else 0)
+    # the lag, stated: every boundary not confirmed by the end of the stream is decided from final_lag to
+    # final_lag + fall after its peak bin (the centroid may sit a few bins either side, and waits for the
+    # bins after the peak); looking ahead, some at once
+    slack = 2 if locate == "centroid" else 0
+    early = [at - f for f, _, at in finals if at < last]
+    assert all(seg.final_lag - slack <= d <= seg.final_lag + 2 + slack for d in early)
+    if locate == "max":
+        assert min(early) == seg.final_lag and max(early) <= seg.final_lag + 2
     gone = {f for f, *_ in got("retracted")}
     for f, *_ in provs:  # each resolved: confirmed by a final boundary within match_tol, or retracted
         assert f in gone or any(abs(g - f) <= seg.match_tol for g, *_ in finals)

@@ -27,6 +27,7 @@ from livelaban.config import ScorerConfig as _SC  # the one source of the defaul
 from livelaban.errors import ConfigError, InvariantError
 
 VOTES = ("hard", "soft")
+MAX_VOTE = 1.0  # the most one vote weighs (before the start-vote weight): a hard vote, or a certain soft one
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,7 @@ def classify(ratings: np.ndarray, *, vote: str, confidence: float) -> np.ndarray
     least = ratings.max(axis=2).min(axis=1)
     if vote == "hard":
         return (least >= confidence).astype(np.float64)
-    return least.astype(np.float64)
+    return np.minimum(least.astype(np.float64), MAX_VOTE)  # a mean of probabilities: 1 but for rounding
 
 
 class IncrementalScorer:
@@ -140,6 +141,16 @@ class IncrementalScorer:
         self.__dict__.update(state)
         if self._cache is not None:
             self._flat = self._cache.reshape(-1, self._cache.shape[-1])
+
+    def votes_to_come(self, frame: int) -> tuple[int, int]:
+        """How many segments may still vote at bin `frame` after the ends scored so far: (start votes, end
+        votes). Segments [frame, frame + L] not yet rated vote there at their start, [frame − L, frame] at
+        their end; each vote weighs at most `MAX_VOTE`. A bound: segments that will be skipped (NaN
+        features) or not properly classified never vote."""
+        rated = (self._next_end - 1 - self.max_shift) if self._next_end is not None else -1  # newest e0 rated
+        starts = self.max_len - max(rated - int(frame), self.min_len - 1)
+        ends = self.n_segments if frame > rated else 0
+        return min(max(starts, 0), self.n_segments), ends
 
     def process(self, item: tuple[int, np.ndarray], /) -> list[ScoredFrame]:
         """The stage: `[self.score(end, rows)]` for the feature stream's ``(end, rows)``."""

@@ -10,6 +10,12 @@ Latency, in model frames after a boundary at frame f has happened (stated, not h
 - its start votes, and so its final bin, at f + max_len + m + feature lag (105 + lag);
 - a picker adds its own `lag`. `Segmenter.final_lag` and `.provisional_lag` sum these up.
 
+A final picker with `look_ahead` (`CausalPicker`) is also given, every frame, bounds on the bins after the
+final ones: each bin's votes so far and at most the votes still to come (`IncrementalScorer.votes_to_come`,
+a vote weighing at most `MAX_VOTE`, a start vote `start_weight` of that). It decides a peak as soon as
+the bins after it cannot rise to it any more: at the peak bin's own finality when its fall is clear, so its
+`lag` does not add (`final_lag` counts 0 for it). The boundaries are those of the final histogram either way.
+
 A provisional boundary is confirmed when a final one is decided within `match_tol` frames of it, and is
 retracted once the final picker has settled every frame up to more than `match_tol` past it without one
 (`picker.settled`: no boundary before that frame can come any more), so a retracted boundary is never
@@ -30,7 +36,7 @@ from livelaban.errors import InvariantError
 from livelaban.output.events import Boundary, Event, Segment
 from livelaban.params import check_int, check_number
 from livelaban.segment.histogram import BoundaryHistogram
-from livelaban.segment.scorer import IncrementalScorer
+from livelaban.segment.scorer import MAX_VOTE, IncrementalScorer
 from livelaban.stage import Picker, Stage
 
 
@@ -74,7 +80,8 @@ class Segmenter:
         cap = max(512, 2 * (self.final_bin_lag + 1))
         self._hist_capacity = cap
         feature_lag = int(getattr(features, "lag", 0))
-        self.final_lag = feature_lag + self.final_bin_lag + int(picker.lag)
+        self._ahead = int(getattr(picker, "ahead", 0)) if callable(getattr(picker, "look_ahead", None)) else 0
+        self.final_lag = feature_lag + self.final_bin_lag + (0 if self._ahead else int(picker.lag))
         self.provisional_lag = (
             feature_lag + self.end_bin_lag + int(provisional_picker.lag) if provisional_picker else None
         )
@@ -187,9 +194,21 @@ class Segmenter:
         for i, v in enumerate(values):
             for f, h in self.picker.process(first + i, float(v)):
                 events += self._final(f, h, decided_at)
-        if values.size:
+        looked = self._ahead > 0 and not self._flushed
+        if looked:
+            for f, h in self._look_ahead():
+                events += self._final(f, h, decided_at)
+        if values.size or looked:
             events += self._retract(self.picker.settled, decided_at)
         return events
+
+    def _look_ahead(self) -> list:
+        """Give the final picker the open bins after the final ones, as they stand, with their bounds."""
+        first = self.histogram.n_final
+        low = self.histogram.values(first, first + self._ahead)
+        to_come = [self.scorer.votes_to_come(q) for q in range(first, first + self._ahead)]
+        high = low + MAX_VOTE * np.array([self.start_weight * s + e for s, e in to_come])
+        return self.picker.look_ahead(first, low.tolist(), high.tolist())  # type: ignore[attr-defined]
 
     def _final(self, f: int, h: float, decided_at: int) -> list:
         near = [p for p in self._pending if abs(p - f) <= self.match_tol]

@@ -80,29 +80,29 @@ def offline_peaks(hist: np.ndarray, cfg) -> list[Peak]:
     return make_pickers(cfg)[0].peaks_in(np.asarray(hist, dtype=np.float64))  # type: ignore[attr-defined]
 
 
-def causal_picker(cfg) -> CausalPicker:
-    """The fast provisional picker a `CausalPeaksConfig` describes."""
-    return CausalPicker(window=cfg.window, min_peak=cfg.min_peak, pre=cfg.pre, fall=cfg.fall,
-                        min_gap=cfg.min_gap, locate=cfg.locate, drop=cfg.drop, shift=cfg.shift)
+def causal_picker(cfg, scale: float = 1.0) -> CausalPicker:
+    """The fast picker a `CausalPeaksConfig` describes, `min_peak` and `drop` times `scale`."""
+    return CausalPicker(window=cfg.window, min_peak=cfg.min_peak * scale, pre=cfg.pre, fall=cfg.fall,
+                        min_gap=cfg.min_gap, locate=cfg.locate, drop=cfg.drop * scale, shift=cfg.shift)
 
 
 def make_pickers(cfg) -> tuple[Picker, Picker | None]:
     """The final picker and, when ``cfg.provisional``, the provisional one, from a `PeaksConfig`.
 
-    Final: ``method: causal`` is the paper's dual threshold on a past-only average (`peaks.causal`, lag 0);
+    Final: ``method: causal`` is `CausalPicker` on every vote (`peaks.causal`), which the segmenter gives
+    bounds on the open bins so that it decides as soon as a peak is final and its fall certain;
     "threshold" and "extrema" are the paper's pickers, located by `locate`, `min_gap` apart.
     Provisional, on the end votes: ``provisional_method: causal`` is `CausalPicker` (`peaks.causal_provisional`,
     lag `fall`); "same" is the final picker's method with the paper's settings, `min_peak` and `prune`
-    scaled by ``cfg.provisional_scale`` (see the module docstring; for ``method: causal``, the past-only
-    threshold with `peaks.causal` scaled likewise).
+    scaled by ``cfg.provisional_scale`` (see the module docstring; for ``method: causal``, `peaks.causal`
+    with `min_peak` and `drop` scaled likewise).
     """
     check_choice("peaks.method", cfg.method, METHODS)
     check_choice("peaks.provisional_method", cfg.provisional_method, ("same", "causal"))
     scale = check_number("peaks.provisional_scale", cfg.provisional_scale, low=0.0, strict_low=True)
-    fast = cfg.causal
     final: Picker
     if cfg.method == "causal":
-        final = ThresholdPicker(window=fast.window, min_peak=fast.min_peak, locate=fast.locate, centred=False)
+        final = causal_picker(cfg.causal)
     else:
         kw = {"window": cfg.window, "locate": cfg.locate, "min_gap": cfg.min_gap}
         final = make_picker(cfg.method, min_peak=cfg.min_peak, prune=cfg.prune, **kw)
@@ -111,6 +111,5 @@ def make_pickers(cfg) -> tuple[Picker, Picker | None]:
     if cfg.provisional_method == "causal":
         return final, causal_picker(cfg.causal_provisional)
     if cfg.method == "causal":
-        return final, ThresholdPicker(window=fast.window, min_peak=fast.min_peak * scale, locate=fast.locate,
-                                      centred=False)
+        return final, causal_picker(cfg.causal, scale)
     return final, make_picker(cfg.method, min_peak=cfg.min_peak * scale, prune=cfg.prune * scale, **kw)

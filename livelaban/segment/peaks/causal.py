@@ -17,17 +17,24 @@ of bins p − fall .. p + fall instead, each weighted by how far it rises above 
 
 Lag: every boundary at bin p is decided when bin p + fall arrives, never later: ``lag = fall`` bins after
 the peak bin (the event's latency, counted from its reported frame, is ``fall − shift`` plus the bin's own
-lag). The paper's pickers decide when the histogram falls below a threshold centred 50 bins ahead, 50 to 80
-bins later.
+lag). Sooner with bounds on the bins still open (`look_ahead`, which the segmenter gives from the votes
+still to come): a peak is decided as soon as it is final and the bins after it can no longer rise to it,
+0 to `fall` bins after its own bin. The boundaries are the same either way; only when they are decided
+moves, and `causal_peaks(..., bounds=...)` is the offline reference of that too. The paper's pickers
+decide when the histogram falls below a threshold centred 50 bins ahead, 50 to 80 bins later.
+
+Used twice: on the end votes (the provisional picker, `peaks.causal_provisional`) and on every vote with
+bounds (the fast final picker, `peaks.method: causal`, `peaks.causal`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from livelaban.errors import BadFrame
+from livelaban.errors import BadFrame, InvariantError
 from livelaban.params import check_int, check_number
 from livelaban.segment.peaks._base import Peak, Stream, centre, check_locate
 
@@ -58,6 +65,7 @@ class CausalPicker(Stream):
         self.drop = check_number("drop", drop, low=0.0)
         self.shift = check_int("shift", shift)
         self.lag = self.fall
+        self.ahead = self.fall  # open bins `look_ahead` uses
         self._size = max(self.window, self.pre, self.fall) + self.fall + 1
         self.reset()
 
@@ -67,40 +75,99 @@ class CausalPicker(Stream):
         self._buf = [0.0] * self._size  # ring of the newest bins, slot = (bin − first) % size
         self._next = 0  # next bin (counted from the stream's first) to judge
         self._last: int | None = None  # the last boundary's bin (relative), for min_gap
+        self._ahead: dict[int, tuple[float, float]] = {}  # open bins (relative): (low, high) from look_ahead
 
-    def _judge(self, j: int, last: int) -> list[Peak]:
-        """Judge bin j (relative) with the bins after it up to `last` (at most `fall` of them)."""
+    def _known(self, q: int) -> tuple[float, float] | None:
+        """Bin q's value as far as it is known: (low, high); equal for a final bin, the bounds `look_ahead`
+        gave for a bin still open, None for a bin not seen (or past the stream's end)."""
+        if q < self._n:
+            v = self._buf[q % self._size]
+            return v, v
+        return self._ahead.get(q)
+
+    def _verdict(self, j: int) -> bool | None:
+        """Whether final bin j (relative) is a boundary: True or False when the bins known so far settle it,
+        None when the bins after it are not known well enough yet (the stream's end counts as a fall)."""
         buf, size = self._buf, self._size
         v = buf[j % size]
-        if any(buf[q % size] >= v for q in range(j + 1, last + 1)):
-            return []
-        if last == j + self.fall and v - buf[last % size] < self.drop:
-            return []
         if any(buf[q % size] > v for q in range(max(0, j - self.pre), j)):
-            return []
+            return False
         if self._last is not None and j - self._last < self.min_gap:
-            return []
+            return False
         lo = max(0, j - self.window + 1)
         mean = math.fsum(buf[q % size] for q in range(lo, j + 1)) / (j + 1 - lo)
         if not v > mean + self.min_peak / 2:
-            return []
-        self._last = j
+            return False
+        unsure = False
+        for q in range(j + 1, j + self.fall + 1):
+            known = self._known(q)
+            if known is None:
+                if self._ended:
+                    break  # past the end: the end falls
+                return None
+            low, high = known
+            if low >= v:
+                return False
+            if high >= v:
+                unsure = True
+            if q == j + self.fall:  # the full fall is there: it must drop far enough
+                if v - low < self.drop:
+                    return False
+                if v - high < self.drop:
+                    unsure = True
+        if unsure or (self.locate == "centroid" and not self._ended and j + self.fall >= self._n):
+            return None  # the centroid is placed by the bins after the peak: they must be final
+        return True
+
+    def _peak(self, j: int) -> Peak:
+        buf, size = self._buf, self._size
+        v = buf[j % size]
         if self.locate == "max":
-            return [(self._first + j + self.shift, v)]
-        frames = range(max(0, j - self.fall), last + 1)
+            return self._first + j + self.shift, v
+        lo = max(0, j - self.window + 1)
+        mean = math.fsum(buf[q % size] for q in range(lo, j + 1)) / (j + 1 - lo)
+        frames = range(max(0, j - self.fall), min(j + self.fall, self._n - 1) + 1)
         weights = [max(0.0, buf[q % size] - mean) for q in frames]
-        return [(self._first + centre(j, frames, weights) + self.shift, v)]
+        return self._first + centre(j, frames, weights) + self.shift, v
+
+    def _advance(self) -> list[Peak]:
+        """Judge the final bins in order while the bins after them settle it."""
+        out: list[Peak] = []
+        while self._next < self._n:
+            j = self._next
+            verdict = self._verdict(j)
+            if verdict is None:
+                break
+            if verdict:
+                self._last = j
+                out.append(self._peak(j))
+            self._next = j + 1
+        return out
 
     def process(self, frame: int, value: float) -> list[Peak]:
-        """Take bin `frame`; return the boundary it confirmed (bin `frame` − fall), if any."""
+        """Take final bin `frame`; return the boundaries now decided (bin `frame` − fall at the latest)."""
         value = self._take(frame, value)
         i = self._n - 1
         self._buf[i % self._size] = value
-        j = i - self.fall
-        if j < 0:
-            return []
-        self._next = j + 1
-        return self._judge(j, i)
+        bounds = self._ahead.pop(i, None)
+        if bounds is not None and not bounds[0] <= value <= bounds[1]:
+            raise InvariantError(f"bin {frame}: final value {value!r} outside the bounds {bounds} look_ahead gave")
+        return self._advance()
+
+    def look_ahead(self, frame: int, low: Sequence[float], high: Sequence[float]) -> list[Peak]:
+        """Bounds on the bins still open after the final ones: bin ``frame + k`` (the first one that is not
+        final yet, and those after it) will end between ``low[k]`` and ``high[k]``. A peak whose fall they
+        already settle is decided now, before those bins are final; return the boundaries decided.
+
+        The bounds must hold (the votes still to come, `IncrementalScorer.unrated`); a final bin outside its
+        bounds is a broken contract (`InvariantError`). With ``locate="centroid"`` the bins after a peak
+        place it, so it waits for them to be final; bounds then serve only to reject."""
+        first = int(frame) - self._first
+        if self._ended or first != self._n:
+            raise InvariantError(f"look_ahead at bin {frame}: the next bin to come is {self._first + self._n}")
+        self._ahead = {first + k: (float(a), float(b))
+                       for k, (a, b) in enumerate(zip(low[: self.fall], high[: self.fall]))}
+        return self._advance()
 
     @property
     def settled(self) -> int:
@@ -115,11 +182,8 @@ class CausalPicker(Stream):
         the state stays (a second `flush` returns nothing, `reset` starts over)."""
         if not self._end():
             return []
-        out: list[Peak] = []
-        for j in range(self._next, self._n):
-            out += self._judge(j, self._n - 1)
-        self._next = self._n
-        return out
+        self._ahead = {}
+        return self._advance()
 
     def peaks_in(self, values: np.ndarray, first_frame: int = 0) -> list[Peak]:
         """The offline picker on a window of bins (its edges taken as the stream's ends); state untouched."""
@@ -128,10 +192,20 @@ class CausalPicker(Stream):
         return [(f + first_frame, h) for f, h, _ in found]
 
 
+Bounds = Callable[[int], tuple[Sequence[float], Sequence[float]]]
+"""`bounds(d)`: (low, high) of bins d, d + 1, ... as they stand when bins 0 .. d − 1 are final."""
+
+
 def causal_peaks(hist: np.ndarray, *, window: int = 100, min_peak: float = 2.0, pre: int = 5, fall: int = 2,
-                 min_gap: int = 30, locate: str = "max", drop: float = 0.0, shift: int = 0) -> list[Decision]:
+                 min_gap: int = 30, locate: str = "max", drop: float = 0.0, shift: int = 0,
+                 bounds: Bounds | None = None) -> list[Decision]:
     """Offline `CausalPicker` on a whole histogram: (frame, height, decided at bin), the decision bin being
-    the peak's + `fall`, or ``len(hist)`` for one the end of the stream confirmed."""
+    the peak's + `fall`, or ``len(hist)`` for one the end of the stream confirmed.
+
+    With `bounds` (what `look_ahead` is given online, as a function of the number of final bins), the
+    decision bin is the newest final bin when the boundary is decided: bins are judged in order, each once
+    the bins after it settle it (`_settles`), so a boundary is decided when it and every bin before it are
+    settled; the boundaries are the same as without."""
     CausalPicker(window=window, min_peak=min_peak, pre=pre, fall=fall, min_gap=min_gap, locate=locate, drop=drop,
                  shift=shift)  # checks the parameters
     h = np.asarray(hist, dtype=np.float64)
@@ -142,11 +216,13 @@ def causal_peaks(hist: np.ndarray, *, window: int = 100, min_peak: float = 2.0, 
     ok = np.ones(n, dtype=bool)
     for d in range(1, min(fall, n - 1) + 1):
         ok[: n - d] &= h[: n - d] > h[d:]
+    past = np.ones(n, dtype=bool)
     for d in range(1, min(pre, n - 1) + 1):
-        ok[d:] &= h[d:] >= h[: n - d]
+        past[d:] &= h[d:] >= h[: n - d]
+    ok &= past
     if fall < n:
         ok[: n - fall] &= h[: n - fall] - h[fall:] >= drop
-    out: list[Decision] = []
+    found: list[tuple[int, float, float]] = []  # (peak bin, height, its threshold)
     last = None
     for p in np.flatnonzero(ok).tolist():
         if last is not None and p - last < min_gap:
@@ -157,11 +233,74 @@ def causal_peaks(hist: np.ndarray, *, window: int = 100, min_peak: float = 2.0, 
         if not v > mean + min_peak / 2:
             continue
         last = p
-        decided = p + fall if p + fall < n else n
+        found.append((p, v, mean))
+    decided = {p: (p + fall if p + fall < n else n) for p, _, _ in found}
+    if bounds is not None:
+        decided = _decision_bins(h, past, [p for p, _, _ in found], bounds, window=window, min_peak=min_peak,
+                                 fall=fall, min_gap=min_gap, drop=drop, centroid=locate == "centroid")
+    out: list[Decision] = []
+    for p, v, mean in found:
         if locate == "max":
-            out.append((p + shift, v, decided))
+            out.append((p + shift, v, decided[p]))
             continue
         frames = range(max(0, p - fall), min(n, p + fall + 1))
         weights = [max(0.0, float(h[q]) - mean) for q in frames]
-        out.append((centre(p, frames, weights) + shift, v, decided))
+        out.append((centre(p, frames, weights) + shift, v, decided[p]))
     return out
+
+
+def _decision_bins(h: np.ndarray, past: np.ndarray, peaks: list[int], bounds: Bounds, *, window: int,
+                   min_peak: float, fall: int, min_gap: int, drop: float, centroid: bool) -> dict[int, int]:
+    """The decision bin of each of `peaks` (the boundaries found on the final histogram `h`) when open bins
+    have `bounds`: bin j is settled at the first d (bins < d final) at which its verdict cannot change, and
+    judged once every bin before it is; reported as d − 1, or ``len(h)`` when only the end settles it."""
+    n = h.size
+    accepted = set(peaks)
+    out: dict[int, int] = {}
+    judged = 0  # the d at which every bin so far was judged
+    last = None
+    for j in range(n):
+        settle = j + 1
+        v = float(h[j])
+        maybe = bool(past[j]) and (last is None or j - last >= min_gap)
+        if maybe:
+            lo = max(0, j - window + 1)
+            maybe = v > math.fsum(h[lo : j + 1].tolist()) / (j + 1 - lo) + min_peak / 2
+        if maybe:
+            settle = _settles(h, j, v, bounds, fall=fall, drop=drop, centroid=centroid)
+        judged = max(judged, settle)
+        if j in accepted:
+            last = j
+            out[j] = judged - 1 if judged <= n else n
+    return out
+
+
+def _settles(h: np.ndarray, j: int, v: float, bounds: Bounds, *, fall: int, drop: float, centroid: bool) -> int:
+    """The first d (bins < d final, those from d on within `bounds(d)`) at which the fall after bin j is
+    settled, j passing the past conditions; ``len(h) + 1`` when only the stream's end settles it."""
+    n = h.size
+    for d in range(j + 1, min(j + fall + 1, n) + 1):
+        low, high = bounds(d) if d < n else ((), ())
+        verdict: bool | None = True
+        for q in range(j + 1, j + fall + 1):
+            if q >= n:  # past the stream's end: open (unknown) until the end is known, then a fall
+                if d < n:
+                    verdict = None
+                break
+            lo_q, hi_q = (h[q], h[q]) if q < d else (low[q - d], high[q - d])
+            if lo_q >= v:
+                verdict = False
+                break
+            if hi_q >= v:
+                verdict = None
+            if q == j + fall:
+                if v - lo_q < drop:
+                    verdict = False
+                    break
+                if v - hi_q < drop:
+                    verdict = None
+        if verdict is False:
+            return d
+        if verdict and not (centroid and j + fall >= d):
+            return d if j + fall < n else n + 1
+    return n + 1

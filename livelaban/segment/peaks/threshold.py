@@ -33,11 +33,6 @@ class ThresholdPicker(Stream):
     Lag: bin f's threshold needs bins up to f + h, so bin f is judged when bin f + h arrives; ``lag = h``.
     A boundary at bin p closed by the fall at bin F > p is decided at bin F + h: (F − p) + lag bins late.
 
-    ``centred=False`` (the fast final picker, `peaks.method: causal`): the dynamic threshold of bin f is the
-    mean of the last `window` bins up to f (past bins only, fewer at the start), so bin f is judged when it
-    arrives, ``lag = 0``, and a boundary is decided by the fall that closes its excursion, (F − p) bins late.
-    The rule is otherwise the paper's.
-
     Examples:
         >>> picker = ThresholdPicker(window=4, min_peak=2.0)
         >>> hist = [0, 0, 1, 6, 2, 0, 0, 0]
@@ -47,15 +42,13 @@ class ThresholdPicker(Stream):
         [(3, 6.0)]
     """
 
-    def __init__(self, *, window: int = _PC.window, min_peak: float = _PC.min_peak, locate: str = _PC.locate,
-                 centred: bool = True) -> None:
+    def __init__(self, *, window: int = _PC.window, min_peak: float = _PC.min_peak, locate: str = _PC.locate) -> None:
         self.window = check_int("window", window, low=2)
-        self.centred = bool(centred)
         self.min_peak = check_number("min_peak", min_peak, low=0.0)
         self.locate = check_locate(locate)
         self.half = window // 2
         # the threshold of bin f: the mean of bins f − behind .. f + ahead (those that exist)
-        self.behind, self.ahead = (self.half, self.half) if self.centred else (window - 1, 0)
+        self.behind = self.ahead = self.half
         self.lag = self.ahead
         self.reset()
 
@@ -149,28 +142,26 @@ class ThresholdPicker(Stream):
 
     def peaks_in(self, values: np.ndarray, first_frame: int = 0) -> list[Peak]:
         """The offline picker on a window of bins (its edges taken as the stream's ends); state untouched."""
-        peaks = threshold_peaks(values, window=self.window, min_peak=self.min_peak, locate=self.locate,
-                                centred=self.centred)
+        peaks = threshold_peaks(values, window=self.window, min_peak=self.min_peak, locate=self.locate)
         return [(f + first_frame, v) for f, v in peaks]
 
 
-def dynamic_threshold(hist: np.ndarray, *, window: int = _PC.window, centred: bool = True) -> np.ndarray:
-    """Per bin f, the mean of the bins f − window//2 .. f + window//2 that exist (the dynamic threshold);
-    with ``centred=False``, of the bins f − window + 1 .. f."""
+def dynamic_threshold(hist: np.ndarray, *, window: int = _PC.window) -> np.ndarray:
+    """Per bin f, the mean of the bins f − window//2 .. f + window//2 that exist (the dynamic threshold)."""
     h = np.asarray(hist, dtype=np.float64)
-    behind, ahead = (window // 2, window // 2) if centred else (window - 1, 0)
+    behind = ahead = window // 2
     n = h.size
     return np.array([_window_mean(h[max(0, f - behind) : min(n, f + ahead + 1)].tolist()) for f in range(n)])
 
 
 def threshold_peaks(hist: np.ndarray, *, window: int = _PC.window, min_peak: float = _PC.min_peak,
-                    locate: str = _PC.locate, centred: bool = True) -> list[Peak]:
+                    locate: str = _PC.locate) -> list[Peak]:
     """Offline dual dynamic threshold on a whole histogram: boundaries as (frame, height)."""
-    ThresholdPicker(window=window, min_peak=min_peak, locate=locate, centred=centred)  # checks the parameters
+    ThresholdPicker(window=window, min_peak=min_peak, locate=locate)  # checks the parameters
     h = np.asarray(hist, dtype=np.float64)
     if h.ndim != 1 or not np.isfinite(h).all():
         raise BadFrame(f"histogram must be 1-D and finite, got shape {h.shape}")
-    mean = dynamic_threshold(h, window=window, centred=centred)
+    mean = dynamic_threshold(h, window=window)
     upper, lower = mean + min_peak / 2, mean - min_peak / 2
     half = window // 2
 
