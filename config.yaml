@@ -57,8 +57,8 @@ scorer:
 peaks:
   # threshold: the paper's pair of dynamic thresholds; extrema: pruned local maxima/minima (both as in
   # the paper, for reproduction); causal: the fast final picker (peaks.causal), past bins only and a
-  # fall made certain by the votes still to come.
-  method: threshold
+  # fall made certain by the votes still to come (the default: decided 3.6 s after the frame, not 6.3 s).
+  method: causal
   # Bins in the moving average that makes the dynamic threshold (paper: 100).
   window: 100
   # threshold method: the minimum peak size; the thresholds sit half of it above and below the average.

@@ -33,10 +33,10 @@ if str(ROOT) not in sys.path:
 SHARED = ROOT.parent / "shared" / "data"
 RATE = 30.0
 # (label, peaks.method, peaks.provisional_method): the paper's two pickers as before issue 14 (provisional:
-# the same picker on the end votes), the default (the paper's final threshold picker, the fast provisional
-# one), and the fast final picker with the fast provisional one
+# the same picker on the end votes), the paper's final threshold picker with the fast provisional one, and
+# the default: the fast final picker with the fast provisional one
 PICKERS = (("threshold", "threshold", "same"), ("extrema", "extrema", "same"),
-           ("threshold + fast provisional (default)", "threshold", "causal"), ("causal (fast)", "causal", "causal"))
+           ("threshold + fast provisional", "threshold", "causal"), ("causal (fast, default)", "causal", "causal"))
 
 
 def merge_close(frames, within: float) -> list[int]:
@@ -263,8 +263,9 @@ def main(argv: list[str] | None = None) -> int:
     out = ["# Segmentation results", "",
            f"Made by `python bench/run_results.py` with {model!r} and the defaults of `config.yaml` "
            f"(scorer confidence {base.scorer.confidence}, {base.scorer.vote} votes, start votes weighing "
-           f"{base.scorer.start_weight:g}; threshold picker window {base.peaks.window}, min_peak "
-           f"{base.peaks.min_peak}; extrema prune {base.peaks.prune}; boundaries at the peak's "
+           f"{base.scorer.start_weight:g}; final picker `{base.peaks.method}`, provisional "
+           f"`{base.peaks.provisional_method}`; for the paper's pickers: threshold window {base.peaks.window}, "
+           f"min_peak {base.peaks.min_peak}, extrema prune {base.peaks.prune}, boundaries at the peak's "
            f"{base.peaks.locate}, at least {base.peaks.min_gap} frames apart). The settings were chosen by "
            f"`python bench/tune_segmenter.py` on simulated sessions 1-4, never on the demo (seed 0).", "",
            "Every boundary is matched at most once (`livelaban.evaluate.match`). Latency is the decision "

@@ -79,7 +79,7 @@ FAST_FINAL = CausalPeaksConfig(window=70, min_peak=2.0, pre=10, fall=8, min_gap=
 
 @dataclass(frozen=True)
 class PeaksConfig:
-    method: Literal["threshold", "extrema", "causal"] = "threshold"
+    method: Literal["threshold", "extrema", "causal"] = "causal"
     window: int = 100
     min_peak: float = 2.0
     prune: float = 32.0

@@ -106,7 +106,9 @@ class Chain:
             while self._phrase_frames and self._phrase_frames[0] <= seg.start:
                 self._phrase_frames.pop(0)
                 self._n_phrases_before += 1
-            out.append(dataclasses.replace(seg, phrase=self._n_phrases_before))
+            # sent now, with its phrase: decided now, if the phrase level held it past its own decision
+            decided = max(seg.decided_at, self.n_model_frames - 1)
+            out.append(dataclasses.replace(seg, phrase=self._n_phrases_before, decided_at=decided))
         return out
 
     def _model_frames(self, resampled: list[tuple[int, np.ndarray]]) -> list[Event]:

@@ -58,7 +58,8 @@ def model(demo):
 
 @pytest.fixture(scope="module")
 def cfg():
-    return config_from_dict({"scorer": {"max_shift": 1, "confidence": 0.3}, "peaks": {"min_peak": 4.0}})
+    # confidence 0.45: the tiny model rates every segment above 0.3, a flat histogram with no peak at all
+    return config_from_dict({"scorer": {"max_shift": 1, "confidence": 0.45}, "peaks": {"min_peak": 4.0}})
 
 
 @dataclass

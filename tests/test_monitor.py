@@ -79,6 +79,26 @@ def test_thresholds_are_the_pickers_dynamic_threshold():
     assert np.isnan(upper[:half]).all() and np.isnan(upper[-half:]).all()
 
 
+def test_the_fast_pickers_threshold_is_its_past_mean():
+    """The fast final picker (`CausalPicker`): its threshold is the mean of the last `window` bins + min_peak / 2,
+    known up to the newest bin; every boundary it finds rises above it; it has no lower threshold."""
+    from livelaban.output.monitor.feed import picker_thresholds
+    from livelaban.segment.peaks import CausalPicker, causal_peaks
+
+    rng = np.random.default_rng(4)
+    bins = np.round(rng.gamma(2.0, 20.0, 900))
+    assert picker_thresholds(CausalPicker(window=70, min_peak=8.0)) == (70, 8.0, False)
+    upper, lower = thresholds(0, bins, 70, 8.0, centred=False)
+    past = np.array([bins[max(0, j - 69) : j + 1].mean() for j in range(bins.size)])
+    np.testing.assert_allclose(upper, past + 4.0, rtol=0, atol=1e-9)
+    assert np.isnan(lower).all()
+    found = causal_peaks(bins, window=70, min_peak=8.0, pre=5, fall=3, min_gap=10)
+    assert len(found) > 10 and all(h > upper[f] for f, h, _ in found)
+    upper, _ = thresholds(500, bins[500:], 70, 8.0, centred=False)  # older bins dropped: the first 69 unknown
+    assert np.isnan(upper[:69]).all()
+    np.testing.assert_allclose(upper[69:], past[569:] + 4.0, rtol=0, atol=1e-9)
+
+
 def test_the_handoff_keeps_the_newest_and_counts_what_it_replaced():
     now = [0.0]
     feed = MonitorFeed(rate_hz=5.0, clock=lambda: now[0])
@@ -136,10 +156,13 @@ def test_the_state_holds_the_events_and_the_segmenters_histogram(demo_run):
     np.testing.assert_array_equal(votes, trace[-n:].astype(np.float32))
     origin = demo_run["pipe"].chains["0"].segmenter.time_origin_s
     assert hist["t0_s"] == pytest.approx(origin + (trace.size - n) / 30.0)
-    ref = dynamic_threshold(trace, window=cfg.peaks.window)[-n:] + cfg.peaks.min_peak / 2
-    known = ~np.isnan(upper)
-    assert known.sum() == n - cfg.peaks.window // 2 and not known[-1]
-    np.testing.assert_allclose(upper[known], ref[known].astype(np.float32), rtol=1e-6)
+    # the default final picker (the fast one): the mean of its last `window` bins + min_peak / 2, known to
+    # the newest bin; no lower threshold
+    fast = cfg.peaks.causal
+    assert cfg.peaks.method == "causal"
+    ref = np.array([trace[max(0, j - fast.window + 1) : j + 1].mean() for j in range(trace.size)])[-n:]
+    assert not np.isnan(upper).any() and np.isnan(decode_bins(hist["lower"])).all()
+    np.testing.assert_allclose(upper, (ref + fast.min_peak / 2).astype(np.float32), rtol=1e-6)
     assert perf["now_s"] == pytest.approx(origin + (demo_run["pipe"].chains["0"].n_model_frames - 1) / 30.0)
     assert state["counts"]["boundary"] == len(boundaries) and state["feed"]["snapshots"] > 100
 

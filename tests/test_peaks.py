@@ -318,26 +318,29 @@ def test_pickers_from_config():
     from livelaban.config import config_from_dict
     from livelaban.segment.peaks import make_pickers
 
-    same = {"provisional_method": "same"}  # the paper's way: the final picker's method on the end votes
+    same = {"method": "threshold", "provisional_method": "same"}  # the paper's way: its picker on the end votes
     final, prov = make_pickers(config_from_dict({"peaks": {"min_peak": 20.0, "min_gap": 0, **same}}).peaks)
     assert isinstance(final, ThresholdPicker) and (final.window, final.min_peak, final.lag) == (100, 20.0, 50)
     assert isinstance(prov, ThresholdPicker) and prov.min_peak == 10.0  # provisional_scale 0.5
     assert final.locate == prov.locate == "centroid"  # the default
-    final, _ = make_pickers(config_from_dict({"peaks": {"min_peak": 20.0, "min_gap": 20}}).peaks)
+    final, _ = make_pickers(config_from_dict({"peaks": {"method": "threshold", "min_peak": 20.0, "min_gap": 20}}).peaks)
     assert final.picker.min_peak == 20.0 and final.lag == 50 + 19
     cfg = config_from_dict({"peaks": {"method": "extrema", "prune": 30.0, "provisional": False, "min_gap": 0}}).peaks
     final, prov = make_pickers(cfg)
     assert isinstance(final, ExtremaPicker) and final.prune == 30.0 and prov is None
     with pytest.raises(ConfigError, match=r"peaks.provisional_scale must be a finite number > 0, got 0.0"):
         make_pickers(config_from_dict({"peaks": {"provisional_scale": 0.0}}).peaks)
-    # the default: the paper's threshold picker final, the fast one provisional (decided 1 bin after its peak)
+    # the default: the fast pickers, final (looking ahead, `fall` 8) and provisional (decided 1 bin after its peak)
     final, prov = make_pickers(config_from_dict({}).peaks)
     from livelaban.segment.peaks import CausalPicker
 
-    assert isinstance(prov, CausalPicker) and (prov.lag, prov.shift) == (1, 6) and final.lag == 50 + 29
-    final, prov = make_pickers(config_from_dict({"peaks": {"method": "causal"}}).peaks)
     assert isinstance(final, CausalPicker) and final.ahead == final.fall == 8 and final.window == 70
+    assert isinstance(prov, CausalPicker) and (prov.lag, prov.shift) == (1, 6)
+    final, prov = make_pickers(config_from_dict({"peaks": {"method": "threshold"}}).peaks)
+    assert isinstance(final.picker, ThresholdPicker) and final.lag == 50 + 29  # the paper's, min_gap 30
     assert isinstance(prov, CausalPicker) and prov.shift == 6  # the provisional picker stays the end votes' one
+    final, prov = make_pickers(config_from_dict({"peaks": {"method": "causal", "provisional_method": "same"}}).peaks)
+    assert isinstance(prov, CausalPicker) and prov.fall == 8 and prov.min_peak == 1.0 and prov.drop == 2.0
 
 
 def test_pruned_extrema_alternate_and_differ_by_prune(paper_hist):

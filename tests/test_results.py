@@ -7,8 +7,8 @@ model's segmentation would pass them all: these tests are the guard. The demo is
 - The byte digest: `livelaban segment replay/demo.c3d` prints exactly what `tests/golden/demo_segment.sha256`
   holds. The boundaries: exactly `tests/golden/demo_boundaries.csv`. When a change is MEANT to move the
   output, regenerate both (the commands are in `tests/golden/README.md`) and say why in the commit.
-- Against the truth (`replay/demo.boundaries.csv`, 41 boundaries) the README says F1 0.88 at ±0.5 s and a
-  mean error of matched pairs of 6.1 frames at ±1 s. MARGIN: F1@0.5s >= 0.85 and mean error <= 7.0 frames;
+- Against the truth (`replay/demo.boundaries.csv`, 41 boundaries) the README says F1 0.94 at ±0.5 s and a
+  mean error of matched pairs of 5.0 frames at ±1 s. MARGIN: F1@0.5s >= 0.90 and mean error <= 6.0 frames;
   a change that moves them beyond that is a change of results and must update the README's numbers.
 - `livelaban eval`'s printed numbers against values worked out by hand for a truth of four boundaries.
 """
@@ -34,13 +34,13 @@ TRUTH = ROOT / "replay" / "demo.boundaries.csv"
 CLI = [sys.executable, "-c", "import sys; from livelaban.cli import main; sys.exit(main())"]
 
 # The README's figures and the margin this test allows them (see the module docstring).
-README_F1_05 = 0.88
-README_MAE_1 = 6.1
-F1_FLOOR, MAE_CEILING = 0.85, 7.0
+README_F1_05 = 0.94
+README_MAE_1 = 5.0
+F1_FLOOR, MAE_CEILING = 0.90, 6.0
 
 # A small truth for `livelaban eval`: four boundaries at known distances from boundaries the shipped model
-# finds (28, 95, 131, 190: the first four rows of the golden file, checked below).
-SMALL_TRUTH = [30, 101, 140, 205]
+# finds (37, 70, 94, 134: the first four rows of the golden file, checked below).
+SMALL_TRUTH = [35, 76, 103, 149]
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +76,7 @@ def test_segment_output_digest(runs):
 
 def test_final_boundaries_equal_the_golden_file(runs):
     got, golden = _final_boundaries(runs["segment"]), _golden()
-    assert len(golden) == 39
+    assert len(golden) == 42
     assert got == golden
 
 
@@ -105,24 +105,26 @@ def _value(text: str, key: str) -> float:
 def test_eval_numbers_equal_a_hand_computation(runs):
     text = runs["eval"]
     found = [int(r["frame"]) for r in _golden()]
-    assert found[:4] == [28, 95, 131, 190] and found[4] - 205 > 30  # the premise of the numbers below
-    # 39 found, 4 true. Distances to the nearest found: |28-30| 2, |95-101| 6, |131-140| 9, |190-205| 15.
+    assert found[:4] == [37, 70, 94, 134] and found[4] - 149 > 30  # the premise of the numbers below
+    # 42 found, 4 true. Distances to the nearest found: |37-35| 2, |70-76| 6, |94-103| 9, |134-149| 15.
     # ±0.25 s = 7.5 frames: 2 pairs (2, 6); ±0.5 s = 15 frames (inclusive) and ±1 s: all 4 (2, 6, 9, 15).
-    # P = k / 39, R = k / 4, F1 = 2PR / (P + R) = 2k / (39 + 4).
-    assert _value(text, "n_pred") == 39 and _value(text, "n_true") == 4
-    assert _value(text, "pred_per_min") == 31.2 and _value(text, "true_per_min") == 3.2  # 75 s
+    # P = k / 42, R = k / 4, F1 = 2PR / (P + R) = 2k / (42 + 4).
+    assert _value(text, "n_pred") == 42 and _value(text, "n_true") == 4
+    assert _value(text, "pred_per_min") == 33.6 and _value(text, "true_per_min") == 3.2  # 75 s
     for tol, k, mae in (("0.25", 2, 4.0), ("0.5", 4, 8.0), ("1", 4, 8.0)):
-        assert _value(text, f"P@{tol}s") == round(k / 39, 3)
+        assert _value(text, f"P@{tol}s") == round(k / 42, 3)
         assert _value(text, f"R@{tol}s") == round(k / 4, 3)
-        assert _value(text, f"F1@{tol}s") == round(2 * k / 43, 3)
+        assert _value(text, f"F1@{tol}s") == round(2 * k / 46, 3)
         assert _value(text, f"MAE@{tol}s") == mae
-    assert "Mean difference 8.00 frames; unmatched predictions 35 (tolerance 30 frames)." in text
-    assert "| Threshold Difference | 2 | 6 | 9 | 15 |" in text
-    # Final decision latency (decided_at - frame) of the 39 golden boundaries, sorted: 55, 129, 190 x 32,
-    # 193, 195, 209, 211, 213. p50 = the 20th = 190 frames = 6.33 s; p95 (linear, at rank 0.95 * 38 = 36.1)
-    # = 209 + 0.1 * (211 - 209) = 209.2 frames = 6.97 s; max 213 frames = 7.10 s.
+    assert "Mean difference 8.00 frames; unmatched predictions 38 (tolerance 30 frames)." in text
+    assert "| Causal Difference | 2 | 6 | 9 | 15 |" in text
+    # Final decision latency (decided_at - frame) of the 42 golden boundaries, sorted: 54 (the last, decided
+    # at the end of the stream), 109 x 14, 110 x 11, 111 x 6, 112 x 3, 113, 115, 116 x 2, 117 x 3 (111 frames
+    # = the peak bin's finality, minus `shift` 2: most are decided at once, the rest within `fall` 8 bins).
+    # p50 (linear, rank 0.5 * 41 = 20.5) = 110 frames = 3.67 s; p95 (rank 38.95) = 116 + 0.95 = 116.95
+    # frames = 3.90 s; max 117 frames = 3.90 s.
     lags = sorted(int(r["decided_at"]) - int(r["frame"]) for r in _golden())
-    assert lags == [55, 129] + [190] * 32 + [193, 195, 209, 211, 213]
-    assert "latency final: n 39, p50 6.33 s, p95 6.97 s, max 7.10 s" in text
+    assert lags == [54] + [109] * 14 + [110] * 11 + [111] * 6 + [112] * 3 + [113, 115, 116, 116, 117, 117, 117]
+    assert "latency final: n 42, p50 3.67 s, p95 3.90 s, max 3.90 s" in text
     (prov,) = re.findall(r"^latency provisional: n (\d+), p50 ([\d.]+) s, p95 ([\d.]+) s", text, re.M)
-    assert int(prov[0]) >= 30 and float(prov[1]) < 6.33  # provisional ones come earlier than the final ones
+    assert int(prov[0]) >= 30 and float(prov[1]) < 3.67  # provisional ones come earlier than the final ones

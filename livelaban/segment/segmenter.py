@@ -8,7 +8,8 @@ It chains the stages of DESIGN.md and nothing else::
 Latency, in model frames after a boundary at frame f has happened (stated, not hidden):
 - its end votes are complete at f + m + feature lag (m = 5 boundary shift);
 - its start votes, and so its final bin, at f + max_len + m + feature lag (105 + lag);
-- a picker adds its own `lag`. `Segmenter.final_lag` and `.provisional_lag` sum these up.
+- a picker adds its own `lag` (less its `shift`, when it reports a boundary that many frames after its
+  peak bin). `Segmenter.final_lag` and `.provisional_lag` sum these up, from the frame an event reports.
 
 A final picker with `look_ahead` (`CausalPicker`) is also given, every frame, bounds on the bins after the
 final ones: each bin's votes so far and at most the votes still to come (`IncrementalScorer.votes_to_come`,
@@ -81,9 +82,13 @@ class Segmenter:
         self._hist_capacity = cap
         feature_lag = int(getattr(features, "lag", 0))
         self._ahead = int(getattr(picker, "ahead", 0)) if callable(getattr(picker, "look_ahead", None)) else 0
-        self.final_lag = feature_lag + self.final_bin_lag + (0 if self._ahead else int(picker.lag))
+        # a picker that reports a boundary `shift` frames after its peak bin decides it `shift` frames sooner
+        # after the frame it reports
+        self.final_lag = (feature_lag + self.final_bin_lag + (0 if self._ahead else int(picker.lag))
+                          - int(getattr(picker, "shift", 0)))
         self.provisional_lag = (
-            feature_lag + self.end_bin_lag + int(provisional_picker.lag) if provisional_picker else None
+            feature_lag + self.end_bin_lag + int(provisional_picker.lag) - int(getattr(provisional_picker, "shift", 0))
+            if provisional_picker else None
         )
         self.reset()
 

@@ -17,12 +17,14 @@ from collections.abc import Callable
 from livelaban.output.events import Boundary, Mark, Segment, Status
 
 
-def picker_thresholds(picker) -> tuple[int, float] | None:
-    """(window, min_peak) of a dual-threshold picker, looking through a `SpacedPicker`; None for others."""
+def picker_thresholds(picker) -> tuple[int, float, bool] | None:
+    """(window, min_peak, centred) of a picker with a dynamic threshold, looking through a `SpacedPicker`:
+    centred for the paper's dual threshold, past bins only for the fast picker (`CausalPicker`, which has a
+    `fall`); None for others."""
     inner = getattr(picker, "picker", picker)
     window, min_peak = getattr(inner, "window", None), getattr(inner, "min_peak", None)
     if isinstance(window, int) and isinstance(min_peak, (int, float)):
-        return window, float(min_peak)
+        return window, float(min_peak), not hasattr(inner, "fall")
     return None
 
 

@@ -29,17 +29,25 @@ import numpy as np
 from livelaban.output.events import FACTORS
 
 
-def thresholds(first: int, bins: np.ndarray, window: int, min_peak: float) -> tuple[np.ndarray, np.ndarray]:
-    """The dual dynamic threshold (`ThresholdPicker`) of `bins`, bin `first` onwards: (upper, lower), NaN
-    where the picker cannot have judged a bin yet (its window reaches past the newest bin) or where the
-    window reaches before the bins kept (when `first` > 0, the stream's start being kept otherwise)."""
-    n, half = bins.size, window // 2
+def thresholds(first: int, bins: np.ndarray, window: int, min_peak: float,
+               centred: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The dynamic threshold of `bins`, bin `first` onwards: (upper, lower), NaN where the picker cannot
+    have judged a bin yet (its window reaches past the newest bin) or where the window reaches before the
+    bins kept (when `first` > 0, the stream's start being kept otherwise).
+
+    `centred`: the paper's dual threshold (`ThresholdPicker`), the mean of the bin and `window // 2` on
+    either side, ± min_peak / 2. Otherwise the fast picker's (`CausalPicker`): the mean of the last
+    `window` bins up to the bin, + min_peak / 2, a peak rising above it; it has no lower one (NaN)."""
+    n = bins.size
+    behind, ahead = (window // 2, window // 2) if centred else (window - 1, 0)
     total = np.concatenate([[0.0], np.cumsum(bins)])
     j = np.arange(n)
-    lo, hi = np.maximum(0, j - half), np.minimum(n, j + half + 1)
+    lo, hi = np.maximum(0, j - behind), np.minimum(n, j + ahead + 1)
     mean = (total[hi] - total[lo]) / np.maximum(1, hi - lo)
-    unknown = (j + half >= n) | ((j - half < 0) & (first > 0))
+    unknown = (j + ahead >= n) | ((j - behind < 0) & (first > 0))
     mean[unknown] = np.nan
+    if not centred:
+        return mean + min_peak / 2, np.full(n, np.nan)
     return mean + min_peak / 2, mean - min_peak / 2
 
 
