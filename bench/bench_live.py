@@ -16,7 +16,7 @@ its processing, the p99 that `/status` reports) on a real-time replay, without a
 in headless Chromium, alternating over ``--rounds``, side by side; ``--screenshot PNG`` saves the page at the
 end of the last run with the browser (`docs/monitor.png`):
 
-    python bench/bench_live.py --monitor [--seconds 40] [--rounds 2] [--screenshot docs/monitor.png]
+    python bench/bench_live.py --monitor [--seconds 40] [--rounds 2] [--pin] [--screenshot docs/monitor.png]
 
 Times are wall clock on this machine with the given onnxruntime threads; run it on an idle machine.
 """
@@ -48,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=40.0, help="--monitor: seconds of the file per run")
     ap.add_argument("--rounds", type=int, default=2, help="--monitor: runs of each kind, alternating")
     ap.add_argument("--screenshot", help="--monitor: save the page as this PNG at the end")
+    ap.add_argument("--pin", action="store_true", help="--monitor: the loop on CPU 0, the browser on CPU 1")
     args = ap.parse_args(argv)
     if args.monitor:
         from bench_monitor import compare

@@ -6,6 +6,11 @@ server, and "with page" headless Chromium too (Debian's ``chromium`` and ``chrom
 selenium) showing the page throughout, on the same machine. The figure is the loop's own: a frame's receive to the end of its processing, p50/p99/max over
 every frame of the run. Runs alternate (without, server, with page, without, ...) so that a machine shared with other
 work loads both kinds alike.
+
+With ``--pin`` the loop's process is held to CPU 0 and the browser's processes to CPU 1 (`sched_setaffinity`,
+every thread), as on a rig where the page is opened on a laptop beside it or the browser has a core of its
+own: the comparison then shows what the monitor's feed and server cost the loop, without the browser's
+rendering competing for the loop's core. Without it, both share both cores as the scheduler likes.
 """
 
 from __future__ import annotations
@@ -36,6 +41,41 @@ def _chromium(url: str, profile: str):
     return browser
 
 
+def _descendants(root: int) -> list[int]:
+    """Process `root` and its descendants (Linux /proc)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    children.setdefault(int(fh.read().rsplit(")", 1)[1].split()[1]), []).append(int(entry))
+            except OSError:
+                continue
+    out, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        out.append(pid)
+        todo += children.get(pid, [])
+    return out
+
+
+def _pin_tree(root: int, cpus: set[int]) -> int:
+    """Hold every thread of `root` and its descendants to `cpus`; returns the threads pinned."""
+    n = 0
+    for pid in _descendants(root):
+        try:
+            tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                os.sched_setaffinity(tid, cpus)
+                n += 1
+            except OSError:
+                continue
+    return n
+
+
 def _run(args, cfg, model, *, server_on: bool, page: bool,
          screenshot: str | None = None) -> tuple[np.ndarray, dict]:
     from livelaban.drivers.base import open_driver
@@ -55,6 +95,8 @@ def _run(args, cfg, model, *, server_on: bool, page: bool,
             sinks.append(feed)
         if page:
             browser = _chromium(server.url, tempfile.mkdtemp(prefix="livelaban-bench-chromium-"))
+            if args.pin:
+                _pin_tree(browser.service.process.pid, {1})
             deadline = time.monotonic() + 30
             while server.counters["clients"] < 1 and time.monotonic() < deadline:
                 time.sleep(0.05)
@@ -84,24 +126,15 @@ def _run(args, cfg, model, *, server_on: bool, page: bool,
 
 def _tree_cpu_s(root: int) -> float:
     """CPU seconds (user + system) of process `root` and its descendants so far (Linux /proc)."""
-    children: dict[int, list[int]] = {}
-    times: dict[int, float] = {}
     tick = os.sysconf("SC_CLK_TCK")
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
+    total = 0.0
+    for pid in _descendants(root):
         try:
-            with open(f"/proc/{entry}/stat") as fh:
+            with open(f"/proc/{pid}/stat") as fh:
                 fields = fh.read().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        children.setdefault(int(fields[1]), []).append(int(entry))
-        times[int(entry)] = (int(fields[11]) + int(fields[12])) / tick
-    total, todo = 0.0, [root]
-    while todo:
-        pid = todo.pop()
-        total += times.get(pid, 0.0)
-        todo += children.get(pid, [])
+        total += (int(fields[11]) + int(fields[12])) / tick
     return total
 
 
@@ -136,11 +169,14 @@ def compare(args) -> int:
     if shutil.which("chromium") is None or shutil.which("chromedriver") is None:
         print("bench_live --monitor needs chromium and chromedriver (Debian: chromium chromium-driver)")
         return 1
+    if args.pin:  # before any thread of ours starts (the model's, the server's): they inherit it
+        os.sched_setaffinity(0, {0})
     cfg = replace_in(replace_in(Config(), "model.path", args.model), "model.threads", args.threads)
     model = load_model(cfg)
     print(f"{args.file}: first {args.seconds:g} s replayed in real time, {args.rounds} rounds; {model!r}; "
           f"onnxruntime threads {args.threads}")
-    print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start (and after each run, below)")
+    print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start (and after each run, below)"
+          + ("; the loop held to CPU 0, the browser to CPU 1" if args.pin else ""))
     print("per driver frame, its receive to the end of its processing (the loop's p99 in /status):")
     modes = {"without page": (False, False), "server, no page": (True, False), "with page": (True, True)}
     runs: dict[str, list] = {mode: [] for mode in modes}
@@ -160,6 +196,8 @@ def compare(args) -> int:
         print(_row(f"all, {mode}", ms))
         print(_cpu_row({k: sum(c[k] for c in cpus[mode]) for k in cpus[mode][0]}))
     a, b = every["without page"], every["with page"]
+    per_round = [np.percentile(w, 99) / np.percentile(o, 99) for o, w in zip(runs["without page"], runs["with page"])]
+    print("p99 with the page / without, per round: " + ", ".join(f"{r:.2f}" for r in per_round))
     ratio = np.percentile(b, 99) / np.percentile(a, 99)
     print(f"p99 with the page / without: {ratio:.3f} (target <= 1.10: {'met' if ratio <= 1.10 else 'NOT met'})")
     print(f"monitor, last run: {counters.get('updates', 0)} updates, {counters.get('client_dropped', 0)} dropped "
