@@ -159,7 +159,7 @@ class CausalPicker(Stream):
         final yet, and those after it) will end between ``low[k]`` and ``high[k]``. A peak whose fall they
         already settle is decided now, before those bins are final; return the boundaries decided.
 
-        The bounds must hold (the votes still to come, `IncrementalScorer.unrated`); a final bin outside its
+        The bounds must hold (the votes still to come, `IncrementalScorer.votes_to_come`); a final bin outside its
         bounds is a broken contract (`InvariantError`). With ``locate="centroid"`` the bins after a peak
         place it, so it waits for them to be final; bounds then serve only to reject."""
         first = int(frame) - self._first
