@@ -150,3 +150,23 @@ def _center_sum(length: np.ndarray) -> np.ndarray:
     h = np.floor(length / 2)
     # sum_{k<=h} 2k/L + sum_{k=h+1..L} 2(L-k)/L
     return (h * (h + 1) + (length - h) * (length - h - 1)) / length
+
+
+def block_scales(rows: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """What `FeatureStream` multiplies each selected feature by at the end, per segment length `[L, n_sel]`,
+    for the selected catalogue `rows` (kind, column, mask, statistic): means (but those under zc_boundary,
+    divided by a per-frame count) by 1 / the mask's weight sum, extrema that its block keeps unscaled by
+    1/L (2/L for the center), and the rest by 1."""
+    kind, mask, stat = rows[:, 0], rows[:, 2], rows[:, 3]
+    length = lengths.astype(np.float64)
+    lf = length[:, None]
+    wsum = np.stack([(length + 1) / 2, (length + 1) / 2, _center_sum(length), length + 1], axis=1)
+    scale = np.ones((length.size, rows.shape[0]))
+    fixed = (stat == MEAN) & (mask != ZCB)
+    scale[:, fixed] = 1.0 / wsum[:, mask[fixed]]
+    ext = (kind == KIND_SERIES) & ((stat == MAX) | (stat == MIN))
+    for m, factor in ((FRONT, 1.0), (BACK, 1.0), (CENTER, 2.0)):
+        scale[:, ext & (mask == m)] = factor / lf
+    at_one = (stat == MAX) & (((kind == KIND_START) & (mask == BACK)) | ((kind == KIND_END) & (mask == FRONT)))
+    scale[:, at_one] = 1.0 / lf
+    return scale

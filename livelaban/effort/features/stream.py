@@ -26,8 +26,8 @@ from livelaban.effort.features.catalogue import (
     MEAN,
     MIN,
     ZCB,
-    _center_sum,
     _Plan,
+    block_scales,
 )
 from livelaban.errors import LivelabanError
 
@@ -220,20 +220,7 @@ class FeatureStream:
         self._o_zm = alloc(zc_mean)
         self._perm[zc_mean] = self._o_zm + np.arange(zc_mean.size)
         self._width = width
-        lengths = self._lengths.astype(np.float64)
-        lf = self._lf
-        wsum = np.stack([(lengths + 1) / 2, (lengths + 1) / 2, _center_sum(lengths), lengths + 1], axis=1)
-        is_mean = t[:, 3] == MEAN
-        self._scale = np.ones((lengths.size, self.plan.n_sel))
-        fixed = is_mean & (mask != ZCB)
-        self._scale[:, fixed] = 1.0 / wsum[:, mask[fixed]]
-        # Extrema that come unscaled from the block: 1/L or 2/L here.
-        ext = (kind == S) & (stat > 0)
-        for m, factor in ((FRONT, 1.0), (BACK, 1.0), (CENTER, 2.0)):
-            on = ext & (mask == m)
-            self._scale[:, on] = factor / lf
-        on = ((kind == ST) & (mask == BACK) & (stat == 1)) | ((kind == EN) & (mask == FRONT) & (stat == 1))
-        self._scale[:, on] = 1.0 / lf
+        self._scale = block_scales(t, self._lengths)
 
     def reset(self) -> None:
         """Forget all history (a fresh stream)."""
