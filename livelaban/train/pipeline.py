@@ -40,6 +40,8 @@ from livelaban.train.export import (
     numpy_forward,
     shift_grid,
 )
+from livelaban.train.leg_session import leg_session_points
+from livelaban.train.legs import generate_leg_corpus
 from livelaban.train.mlp import MLP, balanced_weights, fit_mlp, one_hot
 from livelaban.train.segments import segment_features, valid_range
 from livelaban.train.selection import (
@@ -54,9 +56,10 @@ from livelaban.train.settings import FULL, QUICK, TrainSettings
 Progress = Callable[[str, int, int], None]
 SESSION_SEEDS = 10_000  # training session i: SESSION_SEEDS + 100 * seed + i; check session i: 2 * SESSION_SEEDS + ...
 N_STEPS = 6 + 4 * 4  # progress steps: corpus, normalise, features, 4 selections, variant features, 4 x 3, check, export
+LIMBS = ("arm", "leg")  # the arm: the paper's corpus and the demo's sessions; the leg: livelaban.train.legs
 
 __all__ = [
-    "FULL", "QUICK", "SESSION_SEEDS", "FactorReport", "Progress", "TrainResult", "TrainSettings", "balanced_accuracy",
+    "FULL", "LIMBS", "QUICK", "SESSION_SEEDS", "FactorReport", "Progress", "TrainResult", "TrainSettings", "balanced_accuracy",
     "segment_features", "split_performers", "train", "valid_range",
 ]  # fmt: skip
 
@@ -98,11 +101,20 @@ def _static_predict(mean, scale, comp, net: MLP, x: np.ndarray) -> np.ndarray:
     return np.argmax(net.predict(((x - mean) / scale) @ comp)[0], axis=-1)
 
 
-def _session_rows(s: TrainSettings, seed: int, shifts: np.ndarray, union: np.ndarray):
-    """The variant nets' rows from the training sessions: `x [N, m, F_union]`, labels `[m, 4]`."""
+def _session(limb: str, sid: int, duration_s: float, flowing: bool):
+    """(points, boundaries, strokes) of session `sid`: the arm's demo-style session (always with holds), or a
+    leg session with holds or flowing (`leg_session.leg_session_points`)."""
+    if limb == "leg":
+        return leg_session_points(sid, duration_s=duration_s, flowing=flowing)
+    return session_points(sid, duration_s=duration_s)
+
+
+def _session_rows(s: TrainSettings, seed: int, shifts: np.ndarray, union: np.ndarray, limb: str = "arm"):
+    """The variant nets' rows from the training sessions: `x [N, m, F_union]`, labels `[m, 4]`. Leg sessions
+    alternate: the odd ones flow (no holds)."""
     xs, ys = [], []
     for i in range(s.miscut_sessions):
-        points, strokes, meta = session_points(SESSION_SEEDS + 100 * seed + i, duration_s=s.session_s)
+        points, strokes, meta = _session(limb, SESSION_SEEDS + 100 * seed + i, s.session_s, i % 2 == 1)
         x, y = miscut.session_samples(
             points, transitions(strokes), meta, shifts=shifts, select=union, rng=_rng(seed, 4, i),
             boundary_error=s.boundary_error, n_miscut=s.miscut_per_session, gap=s.miscut_gap,
@@ -127,22 +139,33 @@ def _session_weights(labels: np.ndarray, *, n_corpus: int, miscut_weight: float)
 
 
 def _check_sessions(s: TrainSettings, seed: int, factors: list[FactorModel], shifts: np.ndarray,
-                    union: np.ndarray) -> list[dict]:
+                    union: np.ndarray, limb: str = "arm") -> list[dict]:
     """On held-out sessions: the AUC of the least-factor confidence, well-cut against mis-cut candidates
-    (`miscut.candidate_auc`), over a seeded sample of candidates rated by the float64 reference."""
+    (`miscut.candidate_auc`), over a seeded sample of candidates rated by the float64 reference. The leg is
+    checked on `check_sessions` sessions with holds and as many flowing ones (entries `"flowing"`)."""
     out = []
     m = int(np.abs(shifts).max())
-    for i in range(s.check_sessions):
-        sid = 2 * SESSION_SEEDS + 100 * seed + i
-        points, strokes, meta = session_points(sid, duration_s=s.session_s)
-        t = transitions(strokes)
-        starts, ends = miscut.check_candidates(t, meta, len(points), rng=_rng(seed, 5, i), per_gesture=4,
-                                               n_random=600, first=2 * m + 8)
-        x = np.stack([segment_features(points, starts + ds, ends + de, union) for ds, de in shifts], axis=1)
-        least = (numpy_forward(factors, x) / len(shifts)).max(axis=2).min(axis=1)
-        out.append({"seed": sid, "auc": round(miscut.candidate_auc(least, starts, ends, t), 4),
-                    "n_candidates": int(len(starts))})
+    kinds = (False, True) if limb == "leg" else (False,)
+    for flowing in kinds:
+        for i in range(s.check_sessions):
+            sid = 2 * SESSION_SEEDS + 100 * seed + i
+            points, strokes, meta = _session(limb, sid, s.session_s, flowing)
+            t = transitions(strokes)
+            starts, ends = miscut.check_candidates(t, meta, len(points), rng=_rng(seed, 5, i), per_gesture=4,
+                                                   n_random=600, first=2 * m + 8)
+            x = np.stack([segment_features(points, starts + ds, ends + de, union) for ds, de in shifts], axis=1)
+            least = (numpy_forward(factors, x) / len(shifts)).max(axis=2).min(axis=1)
+            entry = {"seed": sid, "auc": round(miscut.candidate_auc(least, starts, ends, t), 4),
+                     "n_candidates": int(len(starts))}
+            out.append({**entry, "flowing": flowing} if limb == "leg" else entry)
     return out
+
+
+def check_auc(check: list[dict]) -> dict[str, float]:
+    """The mean mis-cut AUC of a leg report's check sessions, with holds and flowing apart."""
+    return {kind: round(float(np.mean([c["auc"] for c in check if c.get("flowing", False) == flowing])), 4)
+            for kind, flowing in (("holds", False), ("flowing", True)) if any(c.get("flowing", False) == flowing
+                                                                              for c in check)}
 
 
 class _Clock:
@@ -178,9 +201,11 @@ class _Corpus:
     test_mask: np.ndarray
 
 
-def _corpus(s: TrainSettings, seed: int, clock: _Clock) -> _Corpus:
-    """Step 1 and 2 of docs/model.md: the corpus, normalised, its labels and the performer split."""
-    takes = generate_corpus(seed=seed, n_performers=s.n_performers)
+def _corpus(s: TrainSettings, seed: int, clock: _Clock, limb: str = "arm") -> _Corpus:
+    """Step 1 and 2 of docs/model.md: the corpus (the arm's or the leg's), normalised, its labels and the
+    performer split."""
+    generate = generate_leg_corpus if limb == "leg" else generate_corpus
+    takes = generate(seed=seed, n_performers=s.n_performers)
     clock.tick("corpus")
     points = [np.asarray(normalize_offline(np.asarray(t.points, dtype=np.float64), up_axis="y")) for t in takes]
     clock.tick("normalise")
@@ -214,7 +239,8 @@ class _Variants:
     clipped_error: dict
 
 
-def _variant_features(s: TrainSettings, seed: int, c: _Corpus, selected: dict[str, np.ndarray]) -> _Variants:
+def _variant_features(s: TrainSettings, seed: int, c: _Corpus, selected: dict[str, np.ndarray],
+                      limb: str = "arm") -> _Variants:
     """Steps 9 and 10: the variant features of every take, the perturbed held-out ones and the sessions' rows."""
     union = np.array(sorted(set(np.concatenate(list(selected.values())).tolist())), dtype=np.int64)
     shifts = shift_grid(s.max_shift)
@@ -242,7 +268,7 @@ def _variant_features(s: TrainSettings, seed: int, c: _Corpus, selected: dict[st
         ])
     else:
         x_var_train = x_var[train_idx]
-    x_sess, y_sess = _session_rows(s, seed, shifts, union)
+    x_sess, y_sess = _session_rows(s, seed, shifts, union, limb)
     return _Variants(union, shifts, x_var, x_var_pert, x_pert_all, x_var_train, x_sess, y_sess, clip_var, clip_err)
 
 
@@ -282,13 +308,17 @@ def _evaluate(f: str, c: _Corpus, v: _Variants, fm: FactorModel, net: MLP, k0: i
     }
 
 
-def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = None, settings: TrainSettings | None = None) -> TrainResult:
-    """Train the Effort ensemble from the generated corpus; deterministic for a given seed and machine."""
+def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = None, settings: TrainSettings | None = None,
+          limb: str = "arm") -> TrainResult:
+    """Train the Effort ensemble from the generated corpus of `limb` ("arm": the shipped effort.onnx; "leg":
+    effort-leg.onnx); deterministic for a given seed and machine."""
+    if limb not in LIMBS:
+        raise ValueError(f"limb must be one of {LIMBS}, got {limb!r}")
     s = settings or (QUICK if quick else FULL)
     if not set(s.miscut_factors) <= set(FACTORS):
         raise ValueError(f"miscut_factors must name factors of {FACTORS}, got {s.miscut_factors!r}")
     clock = _Clock(progress)
-    c = _corpus(s, seed, clock)
+    c = _corpus(s, seed, clock, limb)
     names = feature_names()
     clip_static: dict = {}
     x_all = np.concatenate([segment_features(p, [a], [b], None, clip_static) for p, a, b in zip(c.points, c.starts, c.ends)])
@@ -299,7 +329,7 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
         selected[f], reports[f] = select_factor(x_all, c.labels[f], c.train_mask & ~c.val_mask, c.val_mask,
                                                 settings=s, seed=seed * 10 + g, names=names, usable=usable)
         clock.tick(f"select {f}")
-    v = _variant_features(s, seed, c, selected)
+    v = _variant_features(s, seed, c, selected, limb)
     clock.tick("variant features")
     k0 = int(np.flatnonzero((v.shifts[:, 0] == 0) & (v.shifts[:, 1] == 0))[0])
     pos = {col: i for i, col in enumerate(v.union.tolist())}
@@ -316,10 +346,12 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
         table[f] = _evaluate(f, c, v, factor_models[-1], net, k0)
         clock.tick(f"evaluate {f}")
     table["average"] = {k: float(np.mean([table[f][k] for f in FACTORS])) for k in table[FACTORS[0]]}
-    check = _check_sessions(s, seed, factor_models, v.shifts, v.union)
+    check = _check_sessions(s, seed, factor_models, v.shifts, v.union, limb)
     clock.tick("check sessions")
     report = _report(s, seed, quick, c, v, table, check, reports, n_usable=len(usable), clip_static=clip_static)
-    model = _export(factor_models, v, reports, table, seed=seed, quick=quick)
+    if limb == "leg":  # the arm's report keeps its keys; a missing "limb" means the arm
+        report = {"limb": limb, **report, "check_auc": check_auc(check)}
+    model = _export(factor_models, v, reports, table, seed=seed, quick=quick, limb=limb)
     clock.tick("export")
     report["timings_s"] = {k: round(t, 2) for k, t in clock.timings.items()}
     report["train_time_s"] = round(sum(clock.timings.values()), 2)
@@ -354,8 +386,9 @@ def _report(s: TrainSettings, seed: int, quick: bool, c: _Corpus, v: _Variants, 
 
 
 def _export(factor_models: list[FactorModel], v: _Variants, reports: dict[str, FactorReport], table: dict, *,
-            seed: int, quick: bool) -> bytes:
-    """Step 11: the ONNX bytes, with the accuracy table and the sizes per factor in the metadata."""
+            seed: int, quick: bool, limb: str = "arm") -> bytes:
+    """Step 11: the ONNX bytes, with the accuracy table and the sizes per factor in the metadata (and
+    `"limb": "leg"` for the leg; the arm's metadata has no "limb", so that its bytes stay the shipped ones)."""
     names = feature_names()
     accuracy = {k: round(val, 4) for k, val in table["average"].items()}
     accuracy.update({f"{f}_{k}": round(val, 4) for f in FACTORS for k, val in table[f].items()})
@@ -366,5 +399,6 @@ def _export(factor_models: list[FactorModel], v: _Variants, reports: dict[str, F
         shifts=v.shifts,
         seed=seed,
         accuracy=accuracy,
-        extra={"quick": quick, "inputs": {f: [reports[f].n_inputs, reports[f].n_pca, reports[f].n_hidden] for f in FACTORS}},
+        extra={"quick": quick, "inputs": {f: [reports[f].n_inputs, reports[f].n_pca, reports[f].n_hidden] for f in FACTORS},
+               **({"limb": limb} if limb != "arm" else {})},
     )
