@@ -191,7 +191,10 @@ def plan_leg(primitive: int, efforts: np.ndarray, performer: LegPerformer, rng: 
     noise[:, 0] = 0.0
     a = _shape(np.asarray(ankle_keys, float) * L, apex, p, sign)
     a[1:-1] += noise[0, 1:-1] * (np.abs(a[1:-1]).sum(axis=1) > 0)[:, None]  # a still foot stays still
-    pk = _shape(np.asarray(pelvis_keys, float) * L, apex, p, sign) + noise[1] * 0.5
+    # Space bends the pelvis's path only where the foot stays put (a squat, a shift): when the foot travels, its
+    # path bends relative to the pelvis, which is what the normalised frame shows
+    foot_moves = min(1.0, _span(a) / (0.2 * L))
+    pk = _shape(np.asarray(pelvis_keys, float) * L, apex, p, sign * (1.0 - foot_moves)) + noise[1] * 0.5
     pk[-1] = a[-1]  # every stroke ends with the foot home under the hip: the weight is transferred
     both = np.concatenate([_kb_spline(a, p["tension"], p["continuity"]),
                            _kb_spline(pk, p["tension"], p["continuity"])], axis=1)  # [m, 6]
@@ -208,7 +211,6 @@ def plan_leg(primitive: int, efforts: np.ndarray, performer: LegPerformer, rng: 
     ri = float(np.clip((_warp(tau_peak, p["texp"]) - t0) / (1.0 - t0), 0.15, 0.85))
     cycles = rng.uniform(3.0, 5.0) * dur * (1.0 - t0)
     perp_a, perp_p = _horizontal_perp(a), _horizontal_perp(pk)
-    foot_moves = min(1.0, _span(a) / (0.2 * L))
     pol = emote_pole_extras(efforts)
     direction = rng.normal(size=3)
     return LegPlan(
@@ -217,7 +219,7 @@ def plan_leg(primitive: int, efforts: np.ndarray, performer: LegPerformer, rng: 
         dip_m=0.5 * p["v0"] * L,  # v0 <= 0.1: a dip of up to 5 % of the leg
         sink_m=pol["sink_m"] * performer.scale,
         meander=(perp_a * p["meander_m"] * performer.scale * foot_moves,
-                 perp_p * 0.5 * p["meander_m"] * performer.scale, max(2.0, round(length / 0.1) / 2)),
+                 perp_p * 0.5 * p["meander_m"] * performer.scale * (1.0 - foot_moves), max(2.0, round(length / 0.1) / 2)),
         tremor=(pol["tremor_m"], float(rng.uniform(6.0, 9.0)), direction / np.linalg.norm(direction)),
         flourish_rad=p["swivel_flourish_rad"], lead=p["lead_s"] / dur, n_frames=n_frames,
     )  # fmt: skip
@@ -298,7 +300,10 @@ def leg_pose(plans: list[LegPlan], starts: np.ndarray, frames: np.ndarray, perfo
     d = np.linalg.norm(dvec, axis=1)
     pull = np.minimum(_softmin(d, REACH * (l1 + l2), 0.005 * (l1 + l2)), d) / d
     ankle = hip + dvec * (1.0 + air * (pull - 1.0))[:, None]
-    target = ankle + air[:, None] * lead_ankle  # successive flow: the knee follows the ankle's path ahead
+    # successive flow: the knee follows the ankle's path ahead, where both the ankle and that path are airborne
+    ahead = ankle + lead_ankle
+    lead_air = air * _quintic((ahead[:, 1] - home[1]) / GROUND_BAND)
+    target = ankle + lead_air[:, None] * lead_ankle
     dt = target - hip
     dn = np.linalg.norm(dt, axis=1)
     target = hip + dt * (np.minimum(dn, 0.995 * (l1 + l2)) / dn)[:, None]
