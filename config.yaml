@@ -13,9 +13,16 @@ markers:
   # How the stream's marker or joint names map to the model's points: auto picks the preset whose names
   # the stream has (plug-in-gait, isb, cmu-asf, bvh, model).
   preset: auto
-  # Which arm the model watches; the left arm is mirrored onto the right-arm model.
+  # The limbs that vote: each one the stream has is rated by the nets of its kind (arm, leg) and its votes
+  # add into the performer's one boundary histogram; the ones it lacks are said once in the log.
+  limbs: [right_arm, left_arm, right_leg, left_leg]
+  # What each limb's votes weigh (1 when not given), e.g. {left_leg: 0.5}.
+  weights: {}
+  # The arm of single-arm uses (livelaban effort) and of plain points in map; left limbs are mirrored onto
+  # the right-limb model.
   side: right
-  # Per-point overrides, point -> list of marker names whose mean is the point, e.g. wrist: [RWRA, RWRB].
+  # Per-point overrides, point -> list of marker names whose mean is the point, e.g. wrist: [RWRA, RWRB];
+  # a plain point is the side limb's, left_arm.wrist or right_leg.knee name their limb.
   map: {}
 
 resample:
@@ -38,6 +45,11 @@ model:
   path: ""
   # onnxruntime intra-op threads (1 keeps a core free for capture and OSC).
   threads: 1
+  # ensemble: the paper's 121 boundary-variant nets per factor, averaged (livelaban/models/effort.onnx);
+  # distilled: one net per factor on the unshifted segment, trained to give the ensemble's mean rating
+  # (livelaban/models/effort-distilled.onnx, `livelaban distill`): several times cheaper per frame, so that
+  # four limbs fit the live budget, and 5 frames less lag; scorer.max_shift is then the model's, 0.
+  mode: ensemble
 
 scorer:
   # Candidate segment lengths in model frames (paper: 2/3 s to 3 1/3 s at 30 Hz).
@@ -53,6 +65,9 @@ scorer:
   confidence: 0.2
   # What a segment's start vote weighs, its end vote weighing 1 (the paper: 1).
   start_weight: 1.0
+  # A segment votes only if its limb's wrist (ankle) spans at least this many limb lengths over it: a limb
+  # at rest has no gesture to cut. 0: every properly classified segment votes (the paper's one arm).
+  min_extent: 0.0
 
 peaks:
   # threshold: the paper's pair of dynamic thresholds; extrema: pruned local maxima/minima (both as in

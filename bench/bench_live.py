@@ -10,6 +10,7 @@ Prints, side by side in one run:
 - how many performers fit in real time on one core (33.3 ms / mean, and / p99).
 
     python bench/bench_live.py [--model PATH] [--file replay/demo.c3d] [--threads 1] [--method causal]
+                               [--mode ensemble|distilled]
 
 With ``--monitor``, it prints instead the live loop's per-frame time (a driver frame's receive to the end of
 its processing, the p99 that `/status` reports) on a real-time replay, without and with the monitor page open
@@ -44,6 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default="", help="ONNX model (default: the shipped one)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--method", help="peaks.method of the chain (default: config.yaml's)")
+    ap.add_argument("--mode", choices=["ensemble", "distilled"], default="ensemble",
+                    help="model.mode: the shipped ensemble or the shipped distilled model (--model overrides the file)")
     ap.add_argument("--monitor", action="store_true", help="the loop without and with the monitor page open")
     ap.add_argument("--seconds", type=float, default=40.0, help="--monitor: seconds of the file per run")
     ap.add_argument("--rounds", type=int, default=2, help="--monitor: runs of each kind, alternating")
@@ -60,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     from livelaban.config import Config, replace_in
     from livelaban.wiring import chain_factory, load_model
 
-    cfg = replace_in(Config(), "model.path", args.model)
+    cfg = replace_in(replace_in(Config(), "model.mode", args.mode), "model.path", args.model)
     cfg = replace_in(cfg, "model.threads", args.threads)
     if args.method:
         cfg = replace_in(cfg, "peaks.method", args.method)

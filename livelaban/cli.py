@@ -46,6 +46,8 @@ def _segment_run(args: argparse.Namespace, *, keep_trace: bool = False):
 
     cfg, _ = _settings(args)
     pipe, events = run_offline(source_url(args.file, speed0=True), cfg, load_model(cfg), keep_trace=keep_trace)
+    for note in pipe.notes:
+        print(f"livelaban: {note}", file=sys.stderr)
     return pipe, events, cfg
 
 
@@ -147,9 +149,12 @@ def _cmd_run(args: argparse.Namespace, *, hold: bool = False) -> int:
         tools.attach(pipe, tap)
         for sig in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C ends the run cleanly: flush, counts, exit 0
             signal.signal(sig, lambda *_: pipe.stop())
-        shown = [0]
+        shown = [0, 0]
 
         def on_status(st) -> None:
+            for note in pipe.notes[shown[1]:]:  # said once, when a performer's chain is built
+                print(f"livelaban: {note}", file=sys.stderr)
+            shown[1] = len(pipe.notes)
             print(status_line(st), file=sys.stderr)
             for message in pipe.errors[shown[0]:]:  # skips are logged as they happen, once each
                 print(f"livelaban: skipped: {message}", file=sys.stderr)
@@ -163,6 +168,8 @@ def _cmd_run(args: argparse.Namespace, *, hold: bool = False) -> int:
             tools.close()
             if osc is not None:
                 osc.close()
+    for note in pipe.notes[shown[1]:]:
+        print(f"livelaban: {note}", file=sys.stderr)
     for message in pipe.errors[shown[0]:]:
         print(f"livelaban: skipped: {message}", file=sys.stderr)
     counts = ", ".join(f"{k} {v}" for k, v in {**pipe.counters, **driver.counters, **tap.tap_counters}.items())
@@ -340,7 +347,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     tqdm = require("tqdm").tqdm
     shipped = (Path(livelaban.__file__).parent / "models" / "effort.onnx").resolve()
-    out = Path(args.output) if args.output else Path("effort-quick.onnx" if args.quick else "effort.onnx")
+    if args.limb == "leg":  # the leg model ships beside the arm's: livelaban/models/effort-leg.onnx
+        out = Path(args.output) if args.output else (Path("effort-leg-quick.onnx") if args.quick
+                                                     else shipped.with_name("effort-leg.onnx"))
+        if out.resolve() == shipped:
+            print(f"livelaban train: {out} is the shipped arm model; a leg model cannot replace it.", file=sys.stderr)
+            return 2
+    else:
+        out = Path(args.output) if args.output else Path("effort-quick.onnx" if args.quick else "effort.onnx")
     if out.resolve() == shipped and not args.force:
         print(f"livelaban train: {out} is the model shipped in the package; every `run` would use the new one. "
               "Add --force to replace it.", file=sys.stderr)
@@ -353,7 +367,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         bar.set_description(stage)
         bar.update(done - bar.n)
 
-    result = train(seed=args.seed, quick=args.quick, progress=progress)
+    result = train(seed=args.seed, quick=args.quick, progress=progress, limb=args.limb)
     bar.close()
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(result.model)
@@ -365,6 +379,31 @@ def _cmd_train(args: argparse.Namespace) -> int:
         f"held-out, variant {avg['variant_train']:.3f} train / {avg['variant_test_perturbed']:.3f} held-out",
         file=sys.stderr,
     )
+    return 0
+
+
+def _cmd_distill(args: argparse.Namespace) -> int:
+    import json
+
+    from livelaban.effort.model import EffortModel
+    from livelaban.train.distill import FULL, QUICK, distill
+
+    out = Path(args.out) if args.out else Path("effort-distilled-quick.onnx" if args.quick else "effort-distilled.onnx")
+    if args.quick and out.resolve() == (Path(__file__).parent / "models" / "effort-distilled.onnx").resolve():
+        print(f"livelaban distill: {out} is the shipped distilled model; --quick would replace it with a toy",
+              file=sys.stderr)
+        return 2
+    data, source = EffortModel.read_bytes(args.model or None)
+    result = distill(EffortModel(data, source=source), data, seed=args.seed, settings=QUICK if args.quick else FULL,
+                     progress=lambda stage, done, total: print(f"livelaban distill: {stage}", file=sys.stderr))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(result.model)
+    report = out.with_name(f"{out.stem}-report.json")
+    report.write_text(json.dumps(result.report, indent=1) + "\n", encoding="utf-8")
+    held = result.report["agreement"]["held_out"]
+    votes = ", ".join(f"{h['vote_agreement']:.3f}" for h in held)
+    print(f"wrote {out} ({len(result.model) / 1e6:.2f} MB) and {report}; vote agreement with {source} on "
+          f"{len(held)} held-out sessions: {votes}", file=sys.stderr)
     return 0
 
 
@@ -471,7 +510,18 @@ def build_parser() -> argparse.ArgumentParser:
                    "use it with model.path or --config")
     p.add_argument("--force", action="store_true", help="allow writing over the model shipped in the package")
     p.add_argument("--report", help="the report JSON (default: <output stem>-report.json beside it)")
+    p.add_argument("--limb", choices=("arm", "leg"), default="arm",
+                   help="the corpus and sessions: arm (default) or leg (default output: the package's "
+                        "models/effort-leg.onnx; ./effort-leg-quick.onnx with --quick)")
     p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("distill", help="distil the Effort ensemble into one net per factor (model.mode: distilled)")
+    p.add_argument("--seed", type=int, default=0, help="distillation seed (the shipped distilled model: 0)")
+    p.add_argument("--model", help="the ensemble to distil (default: the shipped livelaban/models/effort.onnx)")
+    p.add_argument("--out", help="the .onnx to write (default: ./effort-distilled.onnx; the shipped one: "
+                   "livelaban/models/effort-distilled.onnx); its report JSON goes beside it")
+    p.add_argument("--quick", action="store_true", help="a small run (one short session, small nets), for tests")
+    p.set_defaults(func=_cmd_distill)
     return parser
 
 

@@ -28,6 +28,24 @@ class MarkersConfig:
     preset: str = "auto"
     side: Literal["right", "left"] = "right"
     map: dict[str, list[str]] = field(default_factory=dict)
+    limbs: list[str] = field(default_factory=lambda: ["right_arm", "left_arm", "right_leg", "left_leg"])
+    weights: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        known = ("right_arm", "left_arm", "right_leg", "left_leg")  # = livelaban.capture.limbs.LIMBS
+        for key, names in (("limbs", self.limbs), ("weights", list(self.weights))):
+            bad = [n for n in names if n not in known]
+            if bad:
+                raise ConfigError(f"markers.{key}: unknown limb {bad[0]!r}; limbs: {', '.join(known)}")
+        if len(set(self.limbs)) != len(self.limbs):
+            raise ConfigError(f"markers.limbs: a limb is named twice in {self.limbs}")
+        for limb, w in self.weights.items():
+            if not w >= 0.0 or w == float("inf"):
+                raise ConfigError(f"markers.weights.{limb}: expected a finite weight >= 0, got {w!r}")
+
+    def weight(self, limb: str) -> float:
+        """What the limb's votes weigh in the performer's histogram (1 unless `weights` says)."""
+        return float(self.weights.get(limb, 1.0))
 
 
 @dataclass(frozen=True)
@@ -46,6 +64,14 @@ class NormalizeConfig:
 class ModelConfig:
     path: str = ""
     threads: int = 1
+    # ensemble: the paper's 121 boundary-variant nets per factor (livelaban/models/effort.onnx); distilled: one
+    # net per factor on the unshifted segment (effort-distilled.onnx; the scorer's max_shift is then the
+    # model's, 0, and scorer.max_shift is not used: docs/decisions.md 33)
+    mode: Literal["ensemble", "distilled"] = "ensemble"
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("ensemble", "distilled"):  # the YAML loader checks it too; this guards Python callers
+            raise ConfigError(f"model.mode: expected 'ensemble' or 'distilled', got {self.mode!r}")
 
 
 @dataclass(frozen=True)
@@ -56,6 +82,7 @@ class ScorerConfig:
     vote: Literal["hard", "soft"] = "hard"
     confidence: float = 0.2
     start_weight: float = 1.0
+    min_extent: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -38,18 +38,18 @@ REWIND_S = 1.0  # a performer's time going back by more than this is a new take 
 class Chain:
     """The stages of one performer between a driver's frames and the events: itself a `Stage[Frame, Event]`.
 
-    marker map (`Frame.positions` → model points) → resampler (source rate → model rate) → normaliser →
-    segmenter; each a `livelaban.stage.Stage`. The phrase level, when `phrases` is given, sees the whole
+    limbs (`LimbStreams`: per limb the stream has, marker map → resampler (source rate → model rate) →
+    normaliser; model frame k of every limb together) → segmenter (a voter per limb); each a
+    `livelaban.stage.Stage`. `notes` are said once in the log when the chain is built (fewer voters). The phrase level, when `phrases` is given, sees the whole
     frame: cloud sampler (every marker → model rate) → whole-body descriptor → phrase picker, which hears
     the segmenter's final boundaries and how far it has settled. `Segment` events then wait until the
     phrase picker has settled past their start, and carry their phrase index (`Segment.phrase`).
     """
 
     info: StreamInfo
-    marker_map: Stage[np.ndarray, np.ndarray]
-    resampler: Stage[tuple[float, np.ndarray], tuple[int, np.ndarray]]
-    normalizer: Stage[np.ndarray, np.ndarray]
+    limbs: Stage[tuple[float, np.ndarray], tuple[int, np.ndarray]]
     segmenter: Segmenter
+    notes: list = field(default_factory=list)
     phrases: PhrasePicker | None = None
     cloud: CloudSampler | None = None
     body: BodyDescriptor | None = None
@@ -63,7 +63,7 @@ class Chain:
     @property
     def lag(self) -> int:
         """Model frames from a frame's arrival to its final boundary decision at the earliest."""
-        return int(self.resampler.lag) + int(self.segmenter.lag)
+        return int(self.limbs.lag) + int(self.segmenter.lag)
 
     def process(self, frame: Frame, /) -> list[Event]:
         frame.check(self.info.n_markers)
@@ -71,9 +71,7 @@ class Chain:
             self.first_t_s = self.segmenter.time_origin_s = frame.t_s
             if self.phrases is not None:
                 self.phrases.time_origin_s = frame.t_s
-        events: list[Event] = []
-        for points in self.marker_map.process(frame.positions):
-            events += self._model_frames(self.resampler.process((frame.t_s, points)))
+        events = self._model_frames(self.limbs.process((frame.t_s, frame.positions)))
         self.last_t_s = frame.t_s
         if self.cloud is None:
             return events
@@ -114,22 +112,20 @@ class Chain:
     def _model_frames(self, resampled: list[tuple[int, np.ndarray]]) -> list[Event]:
         events: list[Event] = []
         for k, points in resampled:
-            for normalised in self.normalizer.process(points):
-                events += self.segmenter.process((k, normalised))
+            events += self.segmenter.process((k, points))
             self.n_model_frames = k + 1
         return events
 
     def flush(self) -> list[Event]:
-        """End of stream: the resampler's held frames, then what the segmenter still holds."""
-        events = self._model_frames(self.resampler.flush()) + self.segmenter.flush()
+        """End of stream: the resamplers' held frames, then what the segmenter still holds."""
+        events = self._model_frames(self.limbs.flush()) + self.segmenter.flush()
         if self.cloud is None:
             return events
         return self._phrase_level(events, self.cloud.flush(), end=True)
 
     def reset(self) -> None:
         """A new take: every stage as built."""
-        for stage in (self.marker_map, self.resampler, self.normalizer, self.segmenter, self.phrases, self.cloud,
-                      self.body):
+        for stage in (self.limbs, self.segmenter, self.phrases, self.cloud, self.body):
             if stage is not None:
                 stage.reset()
         self.n_model_frames, self.first_t_s, self.last_t_s = 0, None, None
@@ -165,6 +161,7 @@ class Pipeline:
         # receive-to-done time of the latest frames, a fixed window (a run of days keeps constant memory)
         self.latencies_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self.errors: list[str] = []  # first messages of each kind of skip, for the log
+        self.notes: list[str] = []  # what the log says once: the chains' notes (fewer voters), as they are built
         self.stopped = False
 
     def _emit(self, events: list[Event]) -> None:
@@ -192,6 +189,7 @@ class Pipeline:
             if info is None:
                 return None
             chain = self.chains[performer] = self.make_chain(info)
+            self.notes.extend(chain.notes)
         return chain
 
     def step(self, frame: Frame) -> list[Event]:

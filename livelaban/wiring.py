@@ -14,12 +14,15 @@ from livelaban.errors import ConfigError
 
 
 def load_model(cfg: Config, data: bytes | None = None, *, source: str = "<bytes>"):
-    """The Effort model that `cfg` names (model.path, else the shipped one), or the model serialised in
-    `data` (a batch worker's copy of the bytes its parent read), checked against the settings."""
+    """The Effort model that `cfg` names (model.path, else the one shipped for model.mode), or the model
+    serialised in `data` (a batch worker's copy of the bytes its parent read), checked against the settings.
+
+    model.mode must be the model's: an ensemble's boundary variants must be scorer.max_shift's; a distilled
+    model has one variant, (0, 0), and the scorer takes its max_shift (0) from it (docs/decisions.md 33)."""
     from livelaban.effort.model import EffortModel
 
     if data is None:
-        model = EffortModel.load(cfg.model.path or None, threads=cfg.model.threads)
+        model = EffortModel.load(cfg.model.path or None, threads=cfg.model.threads, mode=cfg.model.mode)
     else:
         model = EffortModel(data, threads=cfg.model.threads, source=source)
     if abs(model.rate_hz - cfg.resample.rate_hz) > 1e-9:
@@ -27,8 +30,18 @@ def load_model(cfg: Config, data: bytes | None = None, *, source: str = "<bytes>
             f"resample.rate_hz: {cfg.resample.rate_hz:g} Hz, but the model {model.source} was trained at "
             f"{model.rate_hz:g} Hz"
         )
+    if model.mode != cfg.model.mode:
+        hint = "livelaban distill --model PATH makes one" if cfg.model.mode == "distilled" else "set model.mode: distilled"
+        raise ConfigError(
+            f"model.mode: {cfg.model.mode}, but the model {model.source} is {model.mode} "
+            f"({model.n_variants} boundary variant{'s' if model.n_variants != 1 else ''}); {hint}"
+        )
     shift = int(abs(model.shifts).max())
-    if shift != cfg.scorer.max_shift:
+    if model.mode == "distilled":
+        if model.shifts.tolist() != [[0, 0]]:
+            raise ConfigError(f"model.mode: distilled, but the model {model.source} has shifts "
+                              f"{model.shifts.tolist()} (a distilled model has one variant, (0, 0))")
+    elif shift != cfg.scorer.max_shift:
         raise ConfigError(
             f"scorer.max_shift: {cfg.scorer.max_shift}, but the model {model.source} has boundary variants "
             f"of ±{shift} frames"
@@ -36,11 +49,15 @@ def load_model(cfg: Config, data: bytes | None = None, *, source: str = "<bytes>
     return model
 
 
-def build_segmenter(cfg: Config, model, *, performer: str = "0", keep_trace: bool = False):
+def as_models(model) -> dict:
+    """The models per limb kind: a mapping kind → model as given, or one model taken as the arm's."""
+    return dict(model) if isinstance(model, dict) else {"arm": model}
+
+
+def _voter(cfg: Config, model, limb: str):
     from livelaban.effort.features import FeatureStream
-    from livelaban.segment.peaks import make_pickers
     from livelaban.segment.scorer import IncrementalScorer
-    from livelaban.segment.segmenter import Segmenter
+    from livelaban.segment.segmenter import Voter
 
     sc = cfg.scorer
     scorer = IncrementalScorer(
@@ -52,36 +69,75 @@ def build_segmenter(cfg: Config, model, *, performer: str = "0", keep_trace: boo
         max_len=scorer.feature_max_len,
         fps=cfg.resample.rate_hz,
     )
+    return Voter(limb, features, scorer, cfg.markers.weight(limb), sc.min_extent)
+
+
+def build_segmenter(cfg: Config, model, *, performer: str = "0", keep_trace: bool = False,
+                    limbs: tuple[str, ...] = ("right_arm",)):
+    """The segmenter of one performer: a voter per limb in `limbs`, each with its kind's model of `model`
+    (`as_models`)."""
+    from livelaban.capture.limbs import split_limb
+    from livelaban.segment.peaks import make_pickers
+    from livelaban.segment.segmenter import Segmenter
+
+    models = as_models(model)
+    voters = [_voter(cfg, models[split_limb(limb)[1]], limb) for limb in limbs]
     picker, provisional = make_pickers(cfg.peaks)
     return Segmenter(
-        features=features,
-        scorer=scorer,
+        voters=voters,
         picker=picker,
         provisional_picker=provisional,
         rate_hz=cfg.resample.rate_hz,
         performer=performer,
         keep_trace=keep_trace,
-        start_weight=sc.start_weight,
+        start_weight=cfg.scorer.start_weight,
     )
 
 
+def watched_limbs(cfg: Config, names, model, *, performer: str = "0"):
+    """The marker maps of the limbs `markers.limbs` asks for that the stream names and a model rates, and
+    one line for the log when that is fewer than asked (or None)."""
+    from livelaban.capture.limbs import map_limbs, split_limb
+
+    models = as_models(model)
+    asked = [limb for limb in cfg.markers.limbs if split_limb(limb)[1] in models]
+    unrated = [limb for limb in cfg.markers.limbs if limb not in asked]
+    if not asked:
+        raise ConfigError(f"markers.limbs: {cfg.markers.limbs}, but there is a model only for "
+                          f"{', '.join(sorted(models))} limbs")
+    maps, missing = map_limbs(names, limbs=asked, preset=cfg.markers.preset, side=cfg.markers.side,
+                              overrides=cfg.markers.map or None)
+    note = None
+    if missing or unrated:
+        parts = [f"watching {', '.join(m.limb for m in maps)}"]
+        if missing:
+            parts.append(f"the stream has no {', '.join(missing)}")
+        if unrated:
+            parts.append(f"no model for {', '.join(unrated)}")
+        note = f"performer {performer!r}: fewer voters: " + "; ".join(parts)
+    return maps, note
+
+
 def chain_factory(cfg: Config, model, *, keep_trace: bool = False):
-    """`make_chain(info)` for `Pipeline`: marker map, resampler, normaliser and segmenter of one performer."""
-    from livelaban.capture.markers import MarkerMap
+    """`make_chain(info)` for `Pipeline`: the limbs' marker maps, resamplers and normalisers, and the segmenter
+    of one performer; `model` is one model (the arm's) or a mapping limb kind → model (`as_models`)."""
+    from livelaban.capture.limbs import Limb, LimbStreams
     from livelaban.capture.normalize import Normalizer
     from livelaban.capture.resample import Resampler
     from livelaban.pipeline import Chain
 
     def make_chain(info: StreamInfo) -> Chain:
-        mm = MarkerMap.from_names(
-            info.marker_names, preset=cfg.markers.preset, side=cfg.markers.side, overrides=cfg.markers.map or None
-        )
+        maps, note = watched_limbs(cfg, info.marker_names, model, performer=info.performer)
         source_rate = info.rate_hz if info.rate_hz > 0 else cfg.resample.rate_hz
-        rs = Resampler(source_rate_hz=source_rate, rate_hz=cfg.resample.rate_hz, max_gap_s=cfg.resample.max_gap_s)
         up = info.up_axis if cfg.normalize.up_axis == "auto" else cfg.normalize.up_axis
-        nm = Normalizer(up_axis=up, scale_frames=cfg.normalize.scale_frames, mirror=mm.mirrored)
-        seg = build_segmenter(cfg, model, performer=info.performer, keep_trace=keep_trace)
-        chain = Chain(info, mm, rs, nm, seg)
+        limbs = LimbStreams([
+            Limb(mm, Resampler(source_rate_hz=source_rate, rate_hz=cfg.resample.rate_hz,
+                               max_gap_s=cfg.resample.max_gap_s),
+                 Normalizer(up_axis=up, scale_frames=cfg.normalize.scale_frames, mirror=mm.mirrored))
+            for mm in maps
+        ])
+        seg = build_segmenter(cfg, model, performer=info.performer, keep_trace=keep_trace, limbs=limbs.names)
+        chain = Chain(info, limbs, seg, notes=[note] if note else [])
         if cfg.phrases.enabled:
             chain.phrases, chain.cloud, chain.body = build_phrase_level(cfg, up, performer=info.performer)
         return chain
@@ -126,18 +182,22 @@ def run_offline(url: str, cfg: Config, model, *, keep_trace: bool = False):
     return pipe, events
 
 
-def model_points(rec, cfg: Config, *, side: str | None = None):
-    """A whole `Recording`'s normalised model frames `[n, 5, 3]` at `resample.rate_hz`, through the offline
-    references of the chain's marker map, resampler and normaliser (equal to the live stages); `side`
-    overrides `markers.side` (the arm)."""
+def model_points(rec, cfg: Config, *, side: str | None = None, kind: str = "arm"):
+    """A whole `Recording`'s normalised model frames `[n, 5, 3]` of one limb at `resample.rate_hz`, through the
+    offline references of the chain's marker map, resampler and normaliser (equal to the live stages); `side`
+    overrides `markers.side`, `kind` is "arm" or "leg"."""
     import numpy as np
 
     from livelaban.capture.markers import MarkerMap
     from livelaban.capture.normalize import normalize_offline
     from livelaban.capture.resample import resample_offline
 
-    mm = MarkerMap.from_names(rec.marker_names, preset=cfg.markers.preset, side=side or cfg.markers.side,
-                              overrides=cfg.markers.map or None)
+    from livelaban.capture.limbs import limb_overrides
+
+    limb_side = side or cfg.markers.side
+    overrides = limb_overrides(cfg.markers.map, f"{limb_side}_{kind}", side=cfg.markers.side)
+    mm = MarkerMap.from_names(rec.marker_names, preset=cfg.markers.preset, side=limb_side, kind=kind,
+                              overrides=overrides or None)
     times = np.array([rec.time_of(k) for k in range(rec.n_frames)])
     source_rate = rec.rate_hz if rec.rate_hz > 0 else None
     pts = resample_offline(times, mm.apply_all(rec.positions), rate_hz=cfg.resample.rate_hz,

@@ -79,6 +79,7 @@ def demo_setup(tmpdir: Path, *, end_s: float = 24.0) -> dict:
     votes, _ = score_offline(rows, model, confidence=confidence)
     hist = histogram_offline(votes, len(rows))
     cfg = config_from_dict({
+        "markers": {"limbs": ["right_arm"]},  # the paper's one arm: the offline references here are one limb's
         "model": {"path": str(path)},
         "scorer": {"max_shift": 1, "confidence": confidence},
         "peaks": {"min_peak": float(hist.max() / 4)},

@@ -1,18 +1,22 @@
-"""Marker mapping: the stream's marker or joint names → the model's five points (`MODEL_POINTS`).
+"""Marker mapping: the stream's marker or joint names → one limb's five model points.
 
-Each preset lists, for every model point but the centroid, alternatives tried in order; an alternative is
+A limb is an arm (wrist, elbow, shoulder, sternum: `MODEL_POINTS`) or a leg (ankle, knee, hip joint, pelvis
+centre: `LEG_POINTS`), each followed by its centroid; the leg's points fill the arm's slots (distal, middle,
+proximal, root), so the normaliser, features and scorer treat every limb alike. Each preset lists, for every
+point of a limb but the centroid, alternatives tried in order; an alternative is
 a list of names whose mean is the point (Plug-in-Gait wrist = mean of RWRA and RWRB). The first alternative
 whose names the stream has all of is used. Matching ignores case, surrounding blanks and a ``Subject:``
 prefix (``Derrick:RWRA`` matches ``RWRA``).
 
 Per frame, a mean of several markers uses the markers that are present: it is NaN only when all of them
 are NaN (so an occluded RWRB moves the wrist to RWRA, about 3 cm, rather than losing it). The centroid is the
-mean of wrist, elbow and shoulder, NaN as soon as any of them is (a partial centroid is no centroid).
+mean of the first three points, NaN as soon as any of them is (a partial centroid is no centroid).
 
-The left arm (``side="left"``) uses the same presets with the side token mirrored (RWRA → LWRA,
+The left limbs (``side="left"``) use the same presets with the side token mirrored (RWRA → LWRA,
 AcromionR → AcromionL, RightArm → LeftArm, rhumerus → lhumerus); names without a side token (pyomeca's
-ACRO_tip, EPICl, STYLr) describe a single instrumented arm and are taken as the right arm only. Midline
-names (sternum) serve both sides. The normaliser then mirrors the left arm onto the right-arm model.
+ACRO_tip, EPICl, STYLr) describe a single instrumented arm and are taken as the right arm only. The root
+point is midline (sternum; the pelvis centre, the mean of both hips) and serves both sides. The normaliser
+then mirrors a left limb onto the right-limb model.
 """
 
 from __future__ import annotations
@@ -27,6 +31,9 @@ from livelaban.config import MarkersConfig  # the one source of the defaults
 from livelaban.errors import BadFrame, ConfigError, MarkerMapError
 
 MAPPED_POINTS = MODEL_POINTS[:4]  # wrist, elbow, shoulder, sternum; the centroid is derived
+LEG_POINTS = ("ankle", "knee", "hip", "pelvis", "centroid")  # a leg in the arm's slots
+KINDS = ("arm", "leg")
+KIND_POINTS: dict[str, tuple[str, ...]] = {"arm": MAPPED_POINTS, "leg": LEG_POINTS[:4]}
 SIDES = ("right", "left")
 
 # Templates: "{R}"/"{r}" is the side letter (R / L, r / l), "{Right}"/"{right}" the side word. Matching
@@ -38,6 +45,12 @@ _TEMPLATES: dict[str, dict[str, list[list[str]]]] = {
         "elbow": [["{R}ELB"]],
         "shoulder": [["{R}SHO"]],
         "sternum": [["CLAV", "STRN"], ["STRN"], ["CLAV"]],
+        # Plug-in-Gait lower body: the hip is the mean of that side's ASIS and PSIS (the lateral pelvis, near
+        # the hip joint centre), the pelvis centre the mean of all four.
+        "ankle": [["{R}ANK"]],
+        "knee": [["{R}KNE"]],
+        "hip": [["{R}ASI", "{R}PSI"], ["{R}ASI"]],
+        "pelvis": [["LASI", "RASI", "LPSI", "RPSI"], ["LASI", "RASI", "SACR"], ["LASI", "RASI"]],
     },
     # Bony landmarks as ISB-style sets name them: spelled out (Qualisys/Kinetics Toolkit's racing C3D),
     # ISB abbreviations (Wu et al. 2005: AC, EL, EM, RS, US, IJ, PX), the CAST-style codes of the Qualisys
@@ -65,6 +78,25 @@ _TEMPLATES: dict[str, dict[str, list[list[str]]]] = {
         ],
         "shoulder": [["Acromion{R}"], ["{R}AC"], ["{R}_SAE"], ["{R}SAE"], ["ACRO_tip"], ["ACRO"]],
         "sternum": [["Sternum"], ["IJ", "PX"], ["SJN", "SXS"], ["STER"], ["IJ"], ["SJN"]],
+        # Lower body: spelled-out landmarks, the CAST codes (FAL/TAM malleoli, FLE/FME epicondyles, IAS/IPS
+        # iliac spines) and pyomeca's ASISr/PSISr.
+        "ankle": [
+            ["LateralMalleolus{R}", "MedialMalleolus{R}"],
+            ["{R}_FAL", "{R}_TAM"],
+            ["{R}FAL", "{R}TAM"],
+            ["LateralMalleolus{R}"],
+            ["{R}_FAL"],
+        ],
+        "knee": [
+            ["LateralFemoralEpicondyle{R}", "MedialFemoralEpicondyle{R}"],
+            ["{R}_FLE", "{R}_FME"],
+            ["{R}FLE", "{R}FME"],
+            ["LateralFemoralEpicondyle{R}"],
+            ["{R}_FLE"],
+        ],
+        "hip": [["{R}_IAS", "{R}_IPS"], ["{R}IAS", "{R}IPS"], ["ASIS{r}", "PSIS{r}"], ["{R}_FTC"], ["{R}_IAS"]],
+        "pelvis": [["L_IAS", "R_IAS", "L_IPS", "R_IPS"], ["LIAS", "RIAS", "LIPS", "RIPS"],
+                   ["ASISl", "ASISr", "PSISl", "PSISr"], ["L_IAS", "R_IAS"]],
     },
     # CMU ASF/AMC joint positions, named by the bone whose DISTAL end they are: rclavicle ends at the
     # shoulder, rhumerus at the elbow, rradius at the wrist; thorax ends at the base of the neck, on the
@@ -74,6 +106,11 @@ _TEMPLATES: dict[str, dict[str, list[list[str]]]] = {
         "elbow": [["{r}humerus"]],
         "shoulder": [["{r}clavicle"]],
         "sternum": [["thorax"]],
+        # rtibia ends at the ankle, rfemur at the knee, rhipjoint (from the root) at the hip joint.
+        "ankle": [["{r}tibia"]],
+        "knee": [["{r}femur"]],
+        "hip": [["{r}hipjoint"]],
+        "pelvis": [["lhipjoint", "rhipjoint"]],
     },
     # BVH rigs. Two conventions share the word "Shoulder": Collar/Shoulder/Elbow/Wrist (bvh-python's
     # mocapbank: Shoulder is the glenohumeral joint) and Shoulder/Arm/ForeArm/Hand (PyMO, CMU conversions,
@@ -90,6 +127,19 @@ _TEMPLATES: dict[str, dict[str, list[list[str]]]] = {
             ["Neck"],
             ["LeftShoulder", "RightShoulder"],
         ],
+        # Legs: Hip/Knee/Ankle (bvh-python's mocapbank), UpLeg/Leg/Foot (PyMO, CMU conversions, Mixamo),
+        # UpperLeg/LowerLeg/Foot (Unity's humanoid bones, so VMC); Knee and LowerLeg before Leg, Ankle before
+        # Foot. The pelvis centre is the midpoint of the hip joints (or the Hips root).
+        "ankle": [["{Right}Ankle"], ["{Right}Foot"]],
+        "knee": [["{Right}Knee"], ["{Right}LowerLeg"], ["{Right}LowLeg"], ["{Right}Shin"], ["{Right}Leg"]],
+        "hip": [["{Right}Hip"], ["{Right}UpLeg"], ["{Right}UpperLeg"], ["{Right}Thigh"]],
+        "pelvis": [
+            ["LeftHip", "RightHip"],
+            ["LeftUpLeg", "RightUpLeg"],
+            ["LeftUpperLeg", "RightUpperLeg"],
+            ["LeftThigh", "RightThigh"],
+            ["Hips"],
+        ],
     },
     # Streams whose names already are the model's points (synthetic corpus, re-played model output).
     "model": {
@@ -97,6 +147,10 @@ _TEMPLATES: dict[str, dict[str, list[list[str]]]] = {
         "elbow": [["elbow"], ["{right}_elbow"]],
         "shoulder": [["shoulder"], ["{right}_shoulder"]],
         "sternum": [["sternum"]],
+        "ankle": [["ankle"], ["{right}_ankle"]],
+        "knee": [["knee"], ["{right}_knee"]],
+        "hip": [["hip"], ["{right}_hip"]],
+        "pelvis": [["pelvis"], ["left_hip", "right_hip"]],
     },
 }
 
@@ -119,19 +173,24 @@ def _has_token(template: str) -> bool:
     return any(token in template for token in _TOKENS["right"])
 
 
-def preset_alternatives(preset: str, side: str = "right") -> dict[str, list[list[str]]]:
-    """The alternatives of one preset for one side: point → list of name lists (each averaged)."""
+def preset_alternatives(preset: str, side: str = "right", kind: str = "arm") -> dict[str, list[list[str]]]:
+    """The alternatives of one preset for one limb: point → list of name lists (each averaged)."""
     if preset not in _TEMPLATES:
         raise ConfigError(f"unknown marker preset {preset!r}; known presets: {', '.join(('auto',) + PRESET_NAMES)}")
     if side not in SIDES:
         raise ConfigError(f"side must be one of {SIDES}, got {side!r}")
+    if kind not in KINDS:
+        raise ConfigError(f"limb kind must be one of {KINDS}, got {kind!r}")
+    points = KIND_POINTS[kind]
     out: dict[str, list[list[str]]] = {}
     for point, alternatives in _TEMPLATES[preset].items():
+        if point not in points:
+            continue
         kept = []
         for alt in alternatives:
             sided = any(_has_token(t) for t in alt)
-            if side == "left" and point != "sternum" and not sided:
-                continue  # a single-arm name is the right arm; never mirror it silently
+            if side == "left" and point != points[3] and not sided:
+                continue  # a single-limb name is the right limb; never mirror it silently
             kept.append([_resolve(t, side) for t in alt])
         out[point] = kept
     return out
@@ -139,6 +198,7 @@ def preset_alternatives(preset: str, side: str = "right") -> dict[str, list[list
 
 # The right-side names of every preset, as documented: PRESETS["plug-in-gait"]["wrist"][0] == ["RWRA", "RWRB"].
 PRESETS: dict[str, dict[str, list[list[str]]]] = {p: preset_alternatives(p, "right") for p in PRESET_NAMES}
+LEG_PRESETS: dict[str, dict[str, list[list[str]]]] = {p: preset_alternatives(p, "right", "leg") for p in PRESET_NAMES}
 
 
 def name_key(name: str) -> str:
@@ -166,12 +226,12 @@ def _lookup(wanted: str, names: Sequence[str], keys: Mapping[str, list[int]]) ->
 
 
 def _fit(
-    alternatives: Mapping[str, list[list[str]]], names: Sequence[str], keys: Mapping[str, list[int]]
+    alternatives: Mapping[str, list[list[str]]], names: Sequence[str], keys: Mapping[str, list[int]], kind: str
 ) -> tuple[dict[str, list[int]], list[str]]:
     """Pick the first fitting alternative per point; returns (point → indices, points that found none)."""
     chosen: dict[str, list[int]] = {}
     missing: list[str] = []
-    for point in MAPPED_POINTS:
+    for point in KIND_POINTS[kind]:
         for alt in alternatives.get(point, []):
             idx = [_lookup(n, names, keys) for n in alt]
             if all(i is not None for i in idx):
@@ -206,6 +266,7 @@ class MarkerMap:
     n_markers: int
     sources: dict[str, tuple[str, ...]]
     indices: dict[str, tuple[int, ...]]
+    kind: str = "arm"
     # derived in __post_init__ (not fields: equality and repr are the five above)
     _used: np.ndarray = field(init=False, repr=False, compare=False)
     _members: np.ndarray = field(init=False, repr=False, compare=False)
@@ -217,7 +278,7 @@ class MarkerMap:
         used = sorted({i for idx in self.indices.values() for i in idx})
         col = {m: k for k, m in enumerate(used)}
         members = np.zeros((4, len(used)), dtype=np.float32)
-        for j, point in enumerate(MAPPED_POINTS):
+        for j, point in enumerate(self.points):
             for i in self.indices[point]:
                 members[j, col[i]] = 1.0
         weights = np.zeros((5, len(used)), dtype=np.float32)
@@ -229,8 +290,18 @@ class MarkerMap:
 
     @property
     def mirrored(self) -> bool:
-        """True for the left arm: the normaliser must mirror it onto the right-arm model."""
+        """True for a left limb: the normaliser must mirror it onto the right-limb model."""
         return self.side == "left"
+
+    @property
+    def points(self) -> tuple[str, ...]:
+        """The limb's mapped points, in slot order (`MAPPED_POINTS` for an arm, `LEG_POINTS[:4]` for a leg)."""
+        return KIND_POINTS[self.kind]
+
+    @property
+    def limb(self) -> str:
+        """The limb's name: ``right_arm``, ``left_leg`` ..."""
+        return f"{self.side}_{self.kind}"
 
     @classmethod
     def from_names(
@@ -239,6 +310,7 @@ class MarkerMap:
         *,
         preset: str = MarkersConfig.preset,
         side: str = MarkersConfig.side,
+        kind: str = "arm",
         overrides: Mapping[str, Sequence[str]] | None = None,
     ) -> MarkerMap:
         """Map a stream's marker names to the model's points.
@@ -246,9 +318,10 @@ class MarkerMap:
         Args:
             names: the stream's marker names, in the order of `Frame.positions` rows.
             preset: a name in `PRESET_NAMES`, or "auto" for the first preset that fits.
-            side: "right" or "left" (the left arm's names are the mirrored preset names).
+            side: "right" or "left" (the left limb's names are the mirrored preset names).
+            kind: "arm" or "leg" (`KINDS`).
             overrides: point → names averaged for it (config `markers.map`), replacing the preset there;
-                names are used as given (not mirrored).
+                names are used as given (not mirrored); the points are the limb kind's (`KIND_POINTS`).
 
         Raises:
             ConfigError: unknown preset, side or override point.
@@ -258,14 +331,17 @@ class MarkerMap:
         names = list(names)
         if side not in SIDES:
             raise ConfigError(f"side must be one of {SIDES}, got {side!r}")
+        if kind not in KINDS:
+            raise ConfigError(f"limb kind must be one of {KINDS}, got {kind!r}")
+        points = KIND_POINTS[kind]
         if preset != "auto" and preset not in _TEMPLATES:
             raise ConfigError(
                 f"unknown marker preset {preset!r}; known presets: {', '.join(('auto',) + PRESET_NAMES)}"
             )
         overrides = dict(overrides or {})
         for point, given in overrides.items():
-            if point not in MAPPED_POINTS:
-                raise ConfigError(f"markers.map: unknown point {point!r}; points: {list(MAPPED_POINTS)}")
+            if point not in points:
+                raise ConfigError(f"markers.map: unknown point {point!r}; points of an {kind}: {list(points)}")
             if isinstance(given, str) or not given:
                 raise ConfigError(f"markers.map.{point}: expected a non-empty list of names, got {given!r}")
         keys = _index_names(names)
@@ -282,26 +358,26 @@ class MarkerMap:
         tried = PRESET_NAMES if preset == "auto" else (preset,)
         reasons = []
         for name in tried:
-            alternatives = preset_alternatives(name, side)
-            chosen, missing = _fit(alternatives, names, keys)
+            alternatives = preset_alternatives(name, side, kind)
+            chosen, missing = _fit(alternatives, names, keys, kind)
             chosen.update(forced)
             missing = [p for p in missing if p not in forced]
             if not missing:
-                return cls._build(name if len(forced) < 4 else "map", side, names, chosen)
+                return cls._build(name if len(forced) < 4 else "map", side, kind, names, chosen)
             wants = "; ".join(f"{p} needs {_describe(alternatives[p])}" for p in missing)
             reasons.append(f"  {name}: no {', '.join(missing)} ({wants})")
         raise MarkerMapError(
-            f"no marker preset fits this stream ({side} arm; tried {', '.join(tried)}):\n"
+            f"no marker preset fits this stream ({side} {kind}; tried {', '.join(tried)}):\n"
             + "\n".join(reasons)
             + f"\nthe stream has {len(names)} names: {_list_names(names)}"
             + "\n(set markers.preset, or markers.map to name the markers of each missing point)"
         )
 
     @classmethod
-    def _build(cls, preset: str, side: str, names: list[str], chosen: dict[str, list[int]]) -> MarkerMap:
-        indices = {p: tuple(chosen[p]) for p in MAPPED_POINTS}
-        sources = {p: tuple(names[i] for i in indices[p]) for p in MAPPED_POINTS}
-        return cls(preset=preset, side=side, n_markers=len(names), sources=sources, indices=indices)
+    def _build(cls, preset: str, side: str, kind: str, names: list[str], chosen: dict[str, list[int]]) -> MarkerMap:
+        indices = {p: tuple(chosen[p]) for p in KIND_POINTS[kind]}
+        sources = {p: tuple(names[i] for i in indices[p]) for p in KIND_POINTS[kind]}
+        return cls(preset=preset, side=side, n_markers=len(names), sources=sources, indices=indices, kind=kind)
 
     lag = 0  # a map of names: no history
 
@@ -348,8 +424,8 @@ class MarkerMap:
 
     def describe(self) -> str:
         """One line for logs: preset, side and the names behind each point."""
-        parts = [f"{p}={'+'.join(self.sources[p])}" for p in MAPPED_POINTS]
-        return f"markers: preset {self.preset}, {self.side} arm: " + ", ".join(parts)
+        parts = [f"{p}={'+'.join(self.sources[p])}" for p in self.points]
+        return f"markers: preset {self.preset}, {self.side} {self.kind}: " + ", ".join(parts)
 
 
 def _list_names(names: Sequence[str], limit: int = 80) -> str:

@@ -41,6 +41,7 @@ FORMAT_V2 = "livelaban-effort-ensemble/2"  # X [M, F] -> Z [M, P] and ZG [B, N, 
 FORMAT_V3 = "livelaban-effort-ensemble/3"  # X [M, F] -> A [M, N, H] and AG [B, N, H] -> S
 FORMATS = (FORMAT_V1, FORMAT_V2, FORMAT_V3)
 _HALVES = {FORMAT_V2: ("Z", "ZG"), FORMAT_V3: ("A", "AG")}  # (first half's output, second half's input)
+SHIPPED = {"ensemble": "effort.onnx", "distilled": "effort-distilled.onnx"}  # model.mode -> file in livelaban/models
 _REQUIRED_META = ("format", "feature_names", "feature_index", "shifts", "rate_hz", "seed", "version", "factors", "classes")
 
 
@@ -102,11 +103,14 @@ class EffortModel:
         return (_from_pickle, (self._data, self.threads, self.source))
 
     @staticmethod
-    def read_bytes(path: str | Path | None = None) -> tuple[bytes, str]:
-        """The serialised model at `path` (the shipped one when None) and the name `load` gives it."""
+    def read_bytes(path: str | Path | None = None, *, mode: str = ModelConfig.mode) -> tuple[bytes, str]:
+        """The serialised model at `path` (when None, the one shipped for `mode`: `SHIPPED`) and the name `load`
+        gives it."""
         if path is None or str(path) == "":
-            ref = resources.files("livelaban") / "models" / "effort.onnx"
-            source = "livelaban/models/effort.onnx (shipped)"
+            if mode not in SHIPPED:
+                raise ModelError(f"mode must be one of {list(SHIPPED)}, got {mode!r}")
+            ref = resources.files("livelaban") / "models" / SHIPPED[mode]
+            source = f"livelaban/models/{SHIPPED[mode]} (shipped)"
             try:
                 return ref.read_bytes(), source
             except OSError as exc:
@@ -117,9 +121,11 @@ class EffortModel:
             raise ModelError(f"cannot read model {str(path)!r}: {exc.strerror}") from None
 
     @classmethod
-    def load(cls, path: str | Path | None = None, *, threads: int = ModelConfig.threads) -> EffortModel:
-        """Load the model at `path`, or the shipped `livelaban/models/effort.onnx` when None."""
-        data, source = cls.read_bytes(path)
+    def load(cls, path: str | Path | None = None, *, threads: int = ModelConfig.threads,
+             mode: str = ModelConfig.mode) -> EffortModel:
+        """Load the model at `path`, or when None the shipped `livelaban/models/effort.onnx` (`mode` "ensemble")
+        or `effort-distilled.onnx` ("distilled")."""
+        data, source = cls.read_bytes(path, mode=mode)
         return cls(data, threads=threads, source=source)
 
     @classmethod
@@ -276,6 +282,11 @@ class EffortModel:
         return self._sess.run(["S"], {self._second: np.ascontiguousarray(g), "X": self._no_x})[0]
 
     @property
+    def mode(self) -> str:
+        """The model's kind: "distilled" for one made by `livelaban distill` (metadata `mode`), else "ensemble"."""
+        return "distilled" if self.meta.get("mode") == "distilled" else "ensemble"
+
+    @property
     def held_out_accuracy(self) -> float | None:
         """The balanced accuracy on held-out performers' segments (variant nets) that training recorded."""
         acc = self.meta.get("accuracy")
@@ -294,6 +305,8 @@ class EffortModel:
         acc = self.held_out_accuracy
         line = f"{self.source}, held-out accuracy {acc:.3f}" if acc is not None else f"{self.source}, accuracy unknown"
         line += f", seed {self.meta.get('seed')!r}"
+        if self.mode == "distilled":
+            line += ", distilled (one net per factor, on the unshifted segment)"
         if self.meta.get("quick"):
             line += " - a QUICK model (livelaban train --quick): for trying training, not for segmenting"
         return line

@@ -2,8 +2,17 @@
 
 It chains the stages of DESIGN.md and nothing else::
 
-    points ─ FeatureStream ─ IncrementalScorer ─┬─ BoundaryHistogram (all votes) ── picker ── final
-                                                └─ BoundaryHistogram (end votes) ── picker ── provisional
+    limb 1 points ─ FeatureStream ─ IncrementalScorer ─┐ (× weight 1)
+    limb 2 points ─ FeatureStream ─ IncrementalScorer ─┤ (× weight 2)   one histogram pair per performer:
+    ...                                                ├─ BoundaryHistogram (all votes) ── picker ── final
+                                                       └─ BoundaryHistogram (end votes) ── picker ── provisional
+
+Every limb the stream has is a `Voter`: its own feature stream and scorer (with the net of its kind), its
+votes weighted by the limb's weight and summed into the performer's one pair of histograms. The limbs move
+in lockstep (one model frame gives every limb the same new segment end), so a bin is final for all of them
+at once. A limb whose points are NaN (occluded for longer than the resampler bridges) has its segments
+skipped by its scorer: it stops voting, and votes again once its features are valid. A `Segment` event's
+Effort is the mean of every limb's ratings of the segments inside it.
 
 Latency, in model frames after a boundary at frame f has happened (stated, not hidden):
 - its end votes are complete at f + m + feature lag (m = 5 boundary shift);
@@ -26,6 +35,8 @@ confirmed later.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,12 +44,29 @@ from livelaban.config import (  # the one source of the defaults
     ResampleConfig,
     ScorerConfig,
 )
-from livelaban.errors import InvariantError
+from livelaban.errors import ConfigError, InvariantError
 from livelaban.output.events import Boundary, Event, Segment
 from livelaban.params import check_int, check_number
 from livelaban.segment.histogram import BoundaryHistogram
 from livelaban.segment.scorer import MAX_VOTE, IncrementalScorer
 from livelaban.stage import Picker, Stage
+
+
+@dataclass(frozen=True, eq=False)
+class Voter:
+    """One limb's feature stream and scorer; its votes weigh `weight` times their own weight.
+
+    `min_extent` (limb lengths, the normalised unit): a segment votes only if the limb's distal point (wrist,
+    ankle) spans at least this much over it (the diagonal of its bounding box): a limb at rest has no gesture
+    to cut, however confidently its nets rate its stillness. 0: every properly classified segment votes (the
+    paper, which watched one moving arm).
+    """
+
+    name: str
+    features: Stage[np.ndarray, tuple[int, np.ndarray]]
+    scorer: IncrementalScorer
+    weight: float = 1.0
+    min_extent: float = 0.0
 
 
 class Segmenter:
@@ -47,9 +75,11 @@ class Segmenter:
     `recent_bins()` gives the newest `RECENT_BINS` final histogram bins (for a monitor's live view).
 
     Args:
-        features: a feature stream stage (`Stage[points, (end, rows)]`), configured for
-            the scorer's feature lengths (`scorer.feature_min_len .. scorer.feature_max_len`).
-        scorer: the `IncrementalScorer`.
+        voters: one `Voter` per limb, in the order of the rows of the points `process` takes. Every voter's
+            scorer must share `max_len` and `max_shift`, and every feature stream its `lag`.
+        features, scorer: instead of `voters`, one limb: a feature stream stage (`Stage[points, (end, rows)]`)
+            configured for the scorer's feature lengths (`scorer.feature_min_len .. scorer.feature_max_len`),
+            and its `IncrementalScorer`.
         picker, provisional_picker: peak pickers (`livelaban.stage.Picker`); the second runs on the
             end-vote histogram and may be None.
         rate_hz: the model rate, to give events their time; `time_origin_s` is the time of model frame 0.
@@ -62,7 +92,9 @@ class Segmenter:
             with the session, so live runs leave it off).
     """
 
-    def __init__(self, *, features: Stage[np.ndarray, tuple[int, np.ndarray]], scorer: IncrementalScorer,
+    def __init__(self, *, voters: Sequence[Voter] | None = None,
+                 features: Stage[np.ndarray, tuple[int, np.ndarray]] | None = None,
+                 scorer: IncrementalScorer | None = None,
                  picker: Picker, provisional_picker: Picker | None = None,
                  rate_hz: float = ResampleConfig.rate_hz, time_origin_s: float = 0.0, match_tol: int = 10,
                  performer: str = "0", effort_horizon: int = 2048, keep_trace: bool = False,
@@ -70,7 +102,14 @@ class Segmenter:
         check_number("rate_hz", rate_hz, low=0.0, strict_low=True)
         self.start_weight = check_number("start_weight", start_weight, low=0.0)
         check_int("match_tol", match_tol, low=0)
-        self.features, self.scorer = features, scorer
+        if voters is None:
+            if features is None or scorer is None:
+                raise ConfigError("Segmenter needs voters, or a feature stream and a scorer")
+            voters = [Voter("limb", features, scorer)]
+        self.voters = tuple(voters)
+        self._check_voters()
+        self._total_weight = sum(v.weight for v in self.voters)
+        scorer = self.voters[0].scorer
         self.picker, self.provisional_picker = picker, provisional_picker
         self.rate_hz, self.time_origin_s = float(rate_hz), float(time_origin_s)
         self.match_tol, self.performer, self.effort_horizon = match_tol, performer, effort_horizon
@@ -80,7 +119,7 @@ class Segmenter:
         self.end_bin_lag = m
         cap = max(512, 2 * (self.final_bin_lag + 1))
         self._hist_capacity = cap
-        feature_lag = int(getattr(features, "lag", 0))
+        feature_lag = int(getattr(self.voters[0].features, "lag", 0))
         self._ahead = int(getattr(picker, "ahead", 0)) if callable(getattr(picker, "look_ahead", None)) else 0
         # a picker that reports a boundary `shift` frames after its peak bin decides it `shift` frames sooner
         # after the frame it reports
@@ -92,13 +131,40 @@ class Segmenter:
         )
         self.reset()
 
+    def _check_voters(self) -> None:
+        if not self.voters:
+            raise ConfigError("Segmenter needs at least one voter")
+        first = self.voters[0]
+        for v in self.voters:
+            check_number(f"weight of {v.name}", v.weight, low=0.0)
+            same = (v.scorer.max_len == first.scorer.max_len and v.scorer.max_shift == first.scorer.max_shift
+                    and int(getattr(v.features, "lag", 0)) == int(getattr(first.features, "lag", 0)))
+            if not same:
+                raise ConfigError(f"limb {v.name}: its scorer's max_len / max_shift or its features' lag differ "
+                                  f"from {first.name}'s: the limbs must vote on the same frames")
+
+    @property
+    def features(self) -> Stage[np.ndarray, tuple[int, np.ndarray]]:
+        """The first limb's feature stream."""
+        return self.voters[0].features
+
+    @property
+    def scorer(self) -> IncrementalScorer:
+        """The first limb's scorer."""
+        return self.voters[0].scorer
+
     def reset(self) -> None:
-        for stage in (self.features, self.scorer, self.picker, self.provisional_picker):
+        for v in self.voters:
+            v.features.reset()
+            v.scorer.reset()
+        for stage in (self.picker, self.provisional_picker):
             if stage is not None:
                 stage.reset()
         self.histogram = BoundaryHistogram(capacity=self._hist_capacity, final_lag=self.final_bin_lag)
         self.end_histogram = BoundaryHistogram(capacity=self._hist_capacity, final_lag=self.end_bin_lag)
         self._frame = -1
+        # every limb's distal point of the newest frames, by frame % capacity, for `Voter.min_extent`
+        self._distal = np.full((len(self.voters), self._hist_capacity, 3), np.nan)
         self._flushed = False  # flush() ends the stream: every bin is final after it
         self._last_end: int | None = None  # newest feature end frame seen
         self._pending: dict[int, Boundary] = {}  # provisional boundaries awaiting a final decision
@@ -125,25 +191,59 @@ class Segmenter:
         return self.final_lag
 
     def process(self, item: tuple[int, np.ndarray], /) -> list[Event]:
-        """Take normalised model frame ``(k, points[5, 3])`` (NaN if invalid); return the events it decided."""
+        """Take normalised model frame ``(k, points[L, 5, 3])``, a row per voter (``[5, 3]`` for one), NaN if
+        invalid; return the events it decided."""
         frame, points = item
+        if points.ndim == 2:
+            points = points[None]
+        if points.shape[0] != len(self.voters):
+            raise InvariantError(f"model frame {frame}: points for {points.shape[0]} limbs, {len(self.voters)} voters")
         if self._flushed:
             raise InvariantError(f"model frame {frame} after flush(): the stream has ended (reset() starts anew)")
         if frame != self._frame + 1:
             raise InvariantError(f"model frames must be consecutive: expected {self._frame + 1}, got {frame}")
         self._frame = frame
+        self._distal[:, frame % self._distal.shape[1]] = points[:, 0]
         events: list[Event] = []
-        for end, rows in self.features.process(points):
-            events += self._rated(frame, end, rows)
+        outs = [v.features.process(points[i]) for i, v in enumerate(self.voters)]
+        if any(len(out) != len(outs[0]) for out in outs):
+            raise InvariantError(f"model frame {frame}: the limbs' feature streams are out of step")
+        for j, (end, _) in enumerate(outs[0]):
+            events += self._rated(frame, end, [out[j][1] for out in outs])
         return events
 
-    def _rated(self, frame: int, end: int, rows: np.ndarray) -> list[Event]:
+    def _rated(self, frame: int, end: int, rows: list[np.ndarray]) -> list[Event]:
         self._last_end = end
-        scored = self.scorer.score(end, rows)
         events: list[Event] = []
-        if scored.votes:
-            frames = np.fromiter((v[0] for v in scored.votes), np.int64, len(scored.votes))
-            weights = np.fromiter((v[1] for v in scored.votes), np.float64, len(scored.votes))
+        for i, (voter, limb_rows) in enumerate(zip(self.voters, rows)):
+            self._vote(i, voter, voter.scorer.score(end, limb_rows))
+        if self.provisional_picker is not None:
+            events += self._provisional(*self.end_histogram.advance(end), frame)
+        events += self._finals(*self.histogram.advance(end), frame)
+        return events
+
+    def _extents(self, i: int, starts: np.ndarray, end: int) -> np.ndarray:
+        """The bounding-box diagonal of limb i's distal point over [s, end], for each s in `starts` (ascending)."""
+        cap = self._distal.shape[1]
+        window = self._distal[i, np.arange(int(starts[0]), end + 1) % cap]
+        hi = np.maximum.accumulate(window[::-1], axis=0)[::-1]  # hi[j]: the max over window[j:]
+        lo = np.minimum.accumulate(window[::-1], axis=0)[::-1]
+        j = starts - starts[0]
+        return np.linalg.norm(hi[j] - lo[j], axis=1)
+
+    def _vote(self, i: int, voter: Voter, scored) -> None:
+        """Add one limb's votes (times its weight) to the histograms and keep its ratings."""
+        votes = scored.votes
+        if votes and voter.min_extent > 0.0:
+            w = np.where(self._extents(i, scored.starts, scored.end) >= voter.min_extent, scored.weights, 0.0)
+            keep = w > 0
+            votes = [(int(s), float(x)) for s, x in zip(scored.starts[keep], w[keep])]
+            votes += [(scored.end, float(x)) for x in w[keep]]
+        if votes:
+            frames = np.fromiter((v[0] for v in votes), np.int64, len(votes))
+            weights = np.fromiter((v[1] for v in votes), np.float64, len(votes))
+            if voter.weight != 1.0:
+                weights = weights * voter.weight
             is_end = frames == scored.end
             self.histogram.add_many(frames, np.where(is_end, weights, weights * self.start_weight))
             if self.provisional_picker is not None and is_end.any():
@@ -153,10 +253,6 @@ class Segmenter:
             self._ratings.append((scored.end, scored.starts, diff))
             while self._ratings and self._ratings[0][0] < scored.end - self.effort_horizon:
                 self._ratings.popleft()
-        if self.provisional_picker is not None:
-            events += self._provisional(*self.end_histogram.advance(end), frame)
-        events += self._finals(*self.histogram.advance(end), frame)
-        return events
 
     def flush(self) -> list:
         """End of stream: every bin held is final now; what the pickers still hold comes out, and the
@@ -211,8 +307,10 @@ class Segmenter:
         """Give the final picker the open bins after the final ones, as they stand, with their bounds."""
         first = self.histogram.n_final
         low = self.histogram.values(first, first + self._ahead)
+        # the limbs rate in lockstep, so the segments still to come are the same for each: one count, every weight
         to_come = [self.scorer.votes_to_come(q) for q in range(first, first + self._ahead)]
-        high = low + MAX_VOTE * np.array([self.start_weight * s + e for s, e in to_come])
+        w = self._total_weight
+        high = low + MAX_VOTE * np.array([w * (self.start_weight * s + e) for s, e in to_come])
         return self.picker.look_ahead(first, low.tolist(), high.tolist())  # type: ignore[attr-defined]
 
     def _final(self, f: int, h: float, decided_at: int) -> list:

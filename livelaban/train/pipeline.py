@@ -19,6 +19,10 @@ Data decisions (documented in docs/model.md):
 - The variant nets also train on `miscut_sessions` generated sessions (`livelaban.train.miscut`): their
   gestures with their levels, and mis-cut candidates with all outputs 0, so that a wrong cut is rated
   unconfidently and does not vote. The static net and the selection steps see the corpus's strokes only.
+- `limb="leg"` trains the same steps on the leg corpus (`livelaban.train.legs`) and leg sessions
+  (`livelaban.train.leg_session`: the odd training sessions flow without holds), checks the mis-cut AUC on
+  sessions with holds and flowing ones apart, and writes `"limb": "leg"` into the metadata; the arm's path
+  and bytes are the shipped model's.
 """
 
 from __future__ import annotations
