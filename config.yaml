@@ -67,7 +67,7 @@ scorer:
   start_weight: 1.0
   # A segment votes only if its limb's wrist (ankle) spans at least this many limb lengths over it: a limb
   # at rest has no gesture to cut. 0: every properly classified segment votes (the paper's one arm).
-  min_extent: 0.0
+  min_extent: 0.1
 
 peaks:
   # threshold: the paper's pair of dynamic thresholds; extrema: pruned local maxima/minima (both as in

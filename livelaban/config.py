@@ -82,7 +82,7 @@ class ScorerConfig:
     vote: Literal["hard", "soft"] = "hard"
     confidence: float = 0.2
     start_weight: float = 1.0
-    min_extent: float = 0.0
+    min_extent: float = 0.1
 
 
 @dataclass(frozen=True)

@@ -132,7 +132,8 @@ def _votes_offline(points, tiny, weight, min_extent=0.0):
     for (s, e), r in ratings.items():
         if r.max(axis=1).min() < cfg.scorer.confidence:
             continue
-        span = points[s:e + 1, 0]
+        span = points[max(e - 100 - 1, 0):e + 1 + 1, 0]  # the frames the segments ending at e read (m = 1)
+        span = span[np.isfinite(span).all(axis=1)]
         if min_extent > 0 and not np.linalg.norm(span.max(axis=0) - span.min(axis=0)) >= min_extent:
             continue
         votes += [(s, weight), (e, weight)]

@@ -119,12 +119,14 @@ def test_eval_numbers_equal_a_hand_computation(runs):
     assert "Mean difference 8.00 frames; unmatched predictions 38 (tolerance 30 frames)." in text
     assert "| Causal Difference | 2 | 6 | 9 | 15 |" in text
     # Final decision latency (decided_at - frame) of the 42 golden boundaries, sorted: 54 (the last, decided
-    # at the end of the stream), 109 x 14, 110 x 11, 111 x 6, 112 x 3, 113, 115, 116 x 2, 117 x 3 (111 frames
-    # = the peak bin's finality, minus `shift` 2: most are decided at once, the rest within `fall` 8 bins).
-    # p50 (linear, rank 0.5 * 41 = 20.5) = 110 frames = 3.67 s; p95 (rank 38.95) = 116 + 0.95 = 116.95
-    # frames = 3.90 s; max 117 frames = 3.90 s.
+    # at the end of the stream), 109 x 4, 110 x 11, 111 x 5, 112 x 7, 113 x 4, 114 x 3, 115, 116 x 2, 117 x 4
+    # (111 frames = the peak bin's finality, minus `shift` 2; the rest within `fall` 8 bins: the resting left
+    # arm votes nothing but the bound on the votes still to come counts both arms, decision 31).
+    # p50 (linear, rank 0.5 * 41 = 20.5) = 111.5 frames = 3.72 s; p95 (rank 38.95) = 117 frames = 3.90 s;
+    # max 117 frames = 3.90 s.
     lags = sorted(int(r["decided_at"]) - int(r["frame"]) for r in _golden())
-    assert lags == [54] + [109] * 14 + [110] * 11 + [111] * 6 + [112] * 3 + [113, 115, 116, 116, 117, 117, 117]
-    assert "latency final: n 42, p50 3.67 s, p95 3.90 s, max 3.90 s" in text
+    assert lags == ([54] + [109] * 4 + [110] * 11 + [111] * 5 + [112] * 7 + [113] * 4 + [114] * 3 + [115]
+                    + [116] * 2 + [117] * 4)
+    assert "latency final: n 42, p50 3.72 s, p95 3.90 s, max 3.90 s" in text
     (prov,) = re.findall(r"^latency provisional: n (\d+), p50 ([\d.]+) s, p95 ([\d.]+) s", text, re.M)
     assert int(prov[0]) >= 30 and float(prov[1]) < 3.67  # provisional ones come earlier than the final ones

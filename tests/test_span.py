@@ -1,6 +1,7 @@
 """The Effort of a span (`livelaban.effort.span`, `livelaban effort`) with the shipped model on the demo session:
 the mean of the offline scorer's candidate ratings inside it, a Segment event's own Effort, and the bad spans."""
 
+import itertools
 import json
 from pathlib import Path
 
@@ -59,13 +60,19 @@ def test_a_span_is_the_mean_of_the_offline_scorers_candidates(points, model):
 
 
 def test_a_segment_events_effort_is_the_effort_of_its_span(points, model):
-    """The live loop's first Segment event against `rate_span` on the offline model frames of its span."""
+    """The live loop's first Segment events against `rate_span` on the offline model frames of their span: the
+    mean over both arms' rated segments inside it (the demo has two arms; every limb votes and rates)."""
     with open_driver(f"replay:{DEMO}?speed=0") as driver:
         pipe = Pipeline(driver, chain_factory(Config(), model), [], status_interval_s=1e9, strict=True)
-        seg = next(e for e in pipe.run() if isinstance(e, Segment))
-    got = rate_span(points, seg.start, seg.end, model=model)
-    assert got.n_segments > 100
-    np.testing.assert_allclose([got.effort[f] for f in FACTORS], seg.effort, atol=1e-4)
+        segs = [e for e in itertools.islice(pipe.run(), 40) if isinstance(e, Segment)][:3]
+    left = model_points(read_recording(DEMO), Config(), side="left")
+    for seg in segs:
+        right_span = rate_span(points, seg.start, seg.end, model=model)
+        left_span = rate_span(left, seg.start, seg.end, model=model)
+        n_r, n_l = right_span.n_segments, left_span.n_segments
+        assert n_r == n_l > 5
+        both = [(right_span.effort[f] * n_r + left_span.effort[f] * n_l) / (n_r + n_l) for f in FACTORS]
+        np.testing.assert_allclose(both, seg.effort, atol=1e-4)
 
 
 def test_windows_and_short_spans(points, model):

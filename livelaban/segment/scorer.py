@@ -19,7 +19,7 @@ rated and is counted in `n_skipped`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -35,8 +35,7 @@ class ScoredFrame:
     """What one feature frame produced.
 
     `end` is the segment end e0 that was rated; `starts` the starts s of the rated segments (ascending);
-    `ratings` their mean variant ratings `[n, 4, 3]`; `votes` the (frame, weight) votes they cast: for each
-    segment with a weight > 0 (`weights`, aligned with `starts`), one at its start, then one each at `end`.
+    `ratings` their mean variant ratings `[n, 4, 3]`; `votes` the (frame, weight) votes they cast.
     """
 
     end: int
@@ -44,7 +43,6 @@ class ScoredFrame:
     ratings: np.ndarray
     votes: list[tuple[int, float]]
     n_skipped: int
-    weights: np.ndarray = field(default_factory=lambda: np.empty(0))
 
 
 def classify(ratings: np.ndarray, *, vote: str, confidence: float) -> np.ndarray:
@@ -204,7 +202,7 @@ class IncrementalScorer:
         votes = [(int(s), float(w)) for s, w in zip(starts, weights) if w > 0]
         votes += [(e0, float(w)) for w in weights if w > 0]
         self.n_rated += len(starts)
-        return ScoredFrame(e0, starts, ratings, votes, n_skip, weights)
+        return ScoredFrame(e0, starts, ratings, votes, n_skip)
 
 
 def _prepares(model) -> bool:

@@ -12,7 +12,8 @@ votes weighted by the limb's weight and summed into the performer's one pair of 
 in lockstep (one model frame gives every limb the same new segment end), so a bin is final for all of them
 at once. A limb whose points are NaN (occluded for longer than the resampler bridges) has its segments
 skipped by its scorer: it stops voting, and votes again once its features are valid. A `Segment` event's
-Effort is the mean of every limb's ratings of the segments inside it.
+Effort is the mean of every limb's ratings of the segments inside it, but for a limb at rest
+(`Voter.min_extent`), which neither votes nor rates.
 
 Latency, in model frames after a boundary at frame f has happened (stated, not hidden):
 - its end votes are complete at f + m + feature lag (m = 5 boundary shift);
@@ -56,10 +57,11 @@ from livelaban.stage import Picker, Stage
 class Voter:
     """One limb's feature stream and scorer; its votes weigh `weight` times their own weight.
 
-    `min_extent` (limb lengths, the normalised unit): a segment votes only if the limb's distal point (wrist,
-    ankle) spans at least this much over it (the diagonal of its bounding box): a limb at rest has no gesture
-    to cut, however confidently its nets rate its stillness. 0: every properly classified segment votes (the
-    paper, which watched one moving arm).
+    `min_extent` (limb lengths, the normalised unit): the segments ending at e vote only if the limb's distal
+    point (wrist, ankle) spans at least this much (the diagonal of its bounding box) over the frames they can
+    read, [e - max_len - m, e + m] (3.5 s): a limb at rest has no gesture to cut, however confidently its nets
+    rate its stillness, while a rest between a moving limb's strokes still votes as in the paper. 0: every
+    properly classified segment votes (the paper, which watched one moving arm).
     """
 
     name: str
@@ -222,23 +224,20 @@ class Segmenter:
         events += self._finals(*self.histogram.advance(end), frame)
         return events
 
-    def _extents(self, i: int, starts: np.ndarray, end: int) -> np.ndarray:
-        """The bounding-box diagonal of limb i's distal point over [s, end], for each s in `starts` (ascending)."""
+    def _extent(self, i: int, end: int) -> float:
+        """The bounding-box diagonal of limb i's distal point over the frames the segments ending at `end` can
+        read: [end - max_len - m, end + m] (all in by now)."""
+        m = self.scorer.max_shift
         cap = self._distal.shape[1]
-        window = self._distal[i, np.arange(int(starts[0]), end + 1) % cap]
-        hi = np.maximum.accumulate(window[::-1], axis=0)[::-1]  # hi[j]: the max over window[j:]
-        lo = np.minimum.accumulate(window[::-1], axis=0)[::-1]
-        j = starts - starts[0]
-        return np.linalg.norm(hi[j] - lo[j], axis=1)
+        window = self._distal[i, np.arange(max(end - self.scorer.max_len - m, 0), end + m + 1) % cap]
+        window = window[~np.isnan(window).any(axis=1)]
+        return float(np.linalg.norm(window.max(axis=0) - window.min(axis=0))) if len(window) else 0.0
 
     def _vote(self, i: int, voter: Voter, scored) -> None:
         """Add one limb's votes (times its weight) to the histograms and keep its ratings."""
+        if len(scored.starts) and voter.min_extent > 0.0 and not self._extent(i, scored.end) >= voter.min_extent:
+            return  # the limb was at rest over every frame these segments can read: no vote, no Effort
         votes = scored.votes
-        if votes and voter.min_extent > 0.0:
-            w = np.where(self._extents(i, scored.starts, scored.end) >= voter.min_extent, scored.weights, 0.0)
-            keep = w > 0
-            votes = [(int(s), float(x)) for s, x in zip(scored.starts[keep], w[keep])]
-            votes += [(scored.end, float(x)) for x in w[keep]]
         if votes:
             frames = np.fromiter((v[0] for v in votes), np.int64, len(votes))
             weights = np.fromiter((v[1] for v in votes), np.float64, len(votes))
