@@ -1,0 +1,129 @@
+"""The distilled mode (`model.mode: distilled`, `livelaban/train/distill.py`): the shipped distilled model runs
+through the scorer and the segmenter unchanged, online equals offline for it, a distillation is deterministic
+per seed, and the shipped model agrees with the ensemble above measured floors."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from livelaban.cli import main, read_truth
+from livelaban.config import Config, ModelConfig, replace_in
+from livelaban.effort.features import FeatureStream
+from livelaban.effort.model import EffortModel
+from livelaban.errors import ConfigError
+from livelaban.evaluate import boundary_scores
+from livelaban.output.events import Boundary
+from livelaban.segment.scorer import IncrementalScorer, score_offline
+from livelaban.train import distill as D
+from livelaban.train.segments import segment_features
+from livelaban.wiring import build_segmenter, load_model, run_offline
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "replay" / "demo.c3d"
+DISTILLED = Config(model=ModelConfig(mode="distilled"))
+# Floors a little below what the shipped distilled model measured: on held-out session CHECK_SEEDS + 7 (30 s,
+# 66177 candidates) vote agreement 0.909, class agreement 0.866 (space) to 0.931 (flow), effort correlation
+# 0.963 (weight) to 0.982 (space); on the first 40 s of the demo, right arm, F1 at ±0.5 s 0.933 (the
+# ensemble: 0.957; the whole demo: 0.878 and 0.940).
+FLOORS = {"vote_agreement": 0.88, "class_agreement": 0.83, "effort_correlation": 0.94, "demo_f1": 0.88}
+
+
+@pytest.fixture(scope="module")
+def distilled():
+    return load_model(DISTILLED)
+
+
+@pytest.fixture(scope="module")
+def ensemble():
+    return load_model(Config())
+
+
+@pytest.fixture(scope="module")
+def session():
+    """30 s of a generated session no ensemble or distillation saw, as the model sees it."""
+    points, _ = D.arm_sessions(30.0)(D.CHECK_SEEDS + 7)
+    return points
+
+
+def test_shipped_distilled_model_has_one_unshifted_variant(distilled, ensemble):
+    assert distilled.mode == "distilled" and ensemble.mode == "ensemble"
+    assert distilled.n_variants == 1 and distilled.shifts.tolist() == [[0, 0]]
+    assert distilled.feature_names == ensemble.feature_names  # the ensemble's inputs, read on [s, e] only
+    assert distilled.meta["teacher"]["n_variants"] == 121 and "agreement" in distilled.meta
+    assert "distilled" in distilled.describe()
+    seg_d, seg_e = build_segmenter(DISTILLED, distilled), build_segmenter(Config(), ensemble)
+    assert seg_d.scorer.max_shift == 0 and seg_e.scorer.max_shift == 5
+    assert (seg_d.features.min_len, seg_d.features.max_len) == (20, 100)  # no room for shifts needed
+    assert seg_d.scorer.n_lengths == 81 and seg_d.scorer.n_segments == 81
+    assert seg_e.final_lag - seg_d.final_lag == 5  # the last variant's 5 frames are not waited for
+
+
+def test_mode_and_model_must_agree(tmp_path):
+    data, _ = EffortModel.read_bytes(mode="distilled")
+    path = tmp_path / "d.onnx"
+    path.write_bytes(data)
+    with pytest.raises(ConfigError, match="model.mode: ensemble, but .* is distilled"):
+        load_model(replace_in(Config(), "model.path", str(path)))
+    with pytest.raises(ConfigError, match="model.mode: distilled, but .* is ensemble"):
+        load_model(replace_in(DISTILLED, "model.path", str(ROOT / "livelaban" / "models" / "effort.onnx")))
+    assert load_model(replace_in(DISTILLED, "model.path", str(path))).n_variants == 1  # model.path overrides
+    assert load_model(replace_in(DISTILLED, "scorer.max_shift", 3)).n_variants == 1  # not used in distilled mode
+    with pytest.raises(ConfigError, match="model.mode"):
+        ModelConfig(mode="ensembel")  # type: ignore[arg-type]
+
+
+def test_scorer_rates_the_unshifted_segment_and_online_equals_offline(distilled, session):
+    points = session[:400]
+    scorer = IncrementalScorer(model=distilled)
+    stream = FeatureStream(select=distilled.feature_index, min_len=scorer.feature_min_len,
+                           max_len=scorer.feature_max_len)
+    items = [it for p in points for it in stream.process(p)] + list(stream.flush())
+    online = [sf for it in items for sf in scorer.process(it)]
+    votes_on = [v for sf in online for v in sf.votes]
+    rows = np.stack([r for _, r in items])
+    votes_off, ratings_off = score_offline(rows, distilled, first_end=items[0][0])
+    assert sorted(votes_on) == sorted(votes_off) and len(votes_on) > 100
+    on = {(int(s), sf.end): r for sf in online for s, r in zip(sf.starts, sf.ratings)}
+    assert on.keys() == ratings_off.keys() and len(on) > 20_000
+    assert max(float(np.abs(on[k] - ratings_off[k]).max()) for k in on) < 1e-6
+    # the rating of [s, e] is the net on the batch features of [s, e] itself (no boundary variants)
+    keys = sorted(on)[::997]
+    x = segment_features(points, [k[0] for k in keys], [k[1] for k in keys], distilled.feature_index)
+    direct = distilled.rate(x.astype(np.float32)[:, None, :])
+    assert np.abs(direct - np.stack([on[k] for k in keys])).max() < 2e-4
+
+
+def test_shipped_distilled_model_agrees_with_the_ensemble(distilled, ensemble, session):
+    a = D.check(ensemble, distilled, session)
+    assert a["n"] > 60_000
+    assert a["vote_agreement"] >= FLOORS["vote_agreement"]
+    for f in ("space", "time", "weight", "flow"):
+        assert a[f]["class_agreement"] >= FLOORS["class_agreement"], (f, a[f])
+        assert a[f]["effort_correlation"] >= FLOORS["effort_correlation"], (f, a[f])
+
+
+def test_segmenter_in_distilled_mode_finds_the_demo_boundaries(distilled):
+    cfg = replace_in(DISTILLED, "markers.limbs", ["right_arm"])  # the arm the demo's truth is of
+    pipe, events = run_offline(f"replay:{DEMO}?speed=0&end_s=40", cfg, distilled)  # the first 40 s
+    pred = [e.frame for e in events if isinstance(e, Boundary) and e.status == "final"]
+    truth = [f for f in read_truth(str(ROOT / "replay" / "demo.boundaries.csv")) if f < 40 * 30]
+    f1 = boundary_scores(pred, truth, fps=30.0)["tolerances"][0.5]["f1"]
+    assert f1 >= FLOORS["demo_f1"], f1
+
+
+def test_quick_distillation_is_deterministic_per_seed(tmp_path, capsys):
+    paths = [tmp_path / name for name in ("a.onnx", "b.onnx", "c.onnx")]
+    for path, seed in zip(paths, ("0", "0", "1")):
+        assert main(["distill", "--quick", "--seed", seed, "--out", str(path)]) == 0
+    a, b, c = (p.read_bytes() for p in paths)
+    assert a == b and a != c
+    assert "vote agreement" in capsys.readouterr().err
+    student = EffortModel.from_bytes(a)
+    assert student.mode == "distilled" and student.shifts.tolist() == [[0, 0]]
+    report = json.loads((tmp_path / "a-report.json").read_text())
+    assert report["distill_counts"]["rows"] > 800 and report["teacher"]["n_variants"] == 121
+    assert report["agreement"]["held_out"][0]["n"] > 10_000  # the student ran through the scorer
+    shipped = ROOT / "livelaban" / "models" / "effort-distilled.onnx"
+    assert main(["distill", "--quick", "--out", str(shipped)]) == 2  # a toy never replaces the shipped file
