@@ -47,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--method", help="peaks.method of the chain (default: config.yaml's)")
     ap.add_argument("--mode", choices=["ensemble", "distilled"], default="ensemble",
                     help="model.mode: the shipped ensemble or the shipped distilled model (--model overrides the file)")
+    ap.add_argument("--limbs", default="right_arm",
+                    help="markers.limbs of the chain, comma-separated, or 'all' (the four; the file must name them, "
+                         "e.g. ../shared/data/cmu86/86_01.amc)")
     ap.add_argument("--monitor", action="store_true", help="the loop without and with the monitor page open")
     ap.add_argument("--seconds", type=float, default=40.0, help="--monitor: seconds of the file per run")
     ap.add_argument("--rounds", type=int, default=2, help="--monitor: runs of each kind, alternating")
@@ -60,14 +63,17 @@ def main(argv: list[str] | None = None) -> int:
 
     from livelaban.drivers.base import open_driver
 
+    from livelaban.capture.limbs import LIMBS
     from livelaban.config import Config, replace_in
-    from livelaban.wiring import chain_factory, load_model
+    from livelaban.wiring import chain_factory, load_model, load_models
 
     cfg = replace_in(replace_in(Config(), "model.mode", args.mode), "model.path", args.model)
     cfg = replace_in(cfg, "model.threads", args.threads)
+    cfg = replace_in(cfg, "markers.limbs", list(LIMBS) if args.limbs == "all" else args.limbs.split(","))
     if args.method:
         cfg = replace_in(cfg, "peaks.method", args.method)
-    model = load_model(cfg)
+    models = load_models(cfg)
+    model = models.get("arm") or load_model(cfg)  # the stages below time one arm
     with open_driver(f"replay:{args.file}?speed=0") as driver:
         frames = list(driver)
         info = next(iter(driver.streams.values()))
@@ -76,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
           f"onnxruntime threads {args.threads}; pid {os.getpid()}")
 
     # 1. The whole chain, frame by frame, timed per model frame (the 30 Hz deadline).
-    chain = chain_factory(cfg, model)(info)
+    chain = chain_factory(cfg, models)(info)
+    print(f"chain: {len(chain.segmenter.voters)} voting limbs ({', '.join(chain.limbs.names)})")
     per_model: list[float] = []
     t_all = time.perf_counter()
     for f in frames:
@@ -152,6 +159,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\noffline: {duration_s:.1f} s of session in {total_s:.2f} s = {duration_s / total_s:.1f}x real time")
     print(f"performers per core in real time: {budget_ms / ms.mean():.1f} (by mean), "
           f"{budget_ms / np.percentile(ms, 99):.1f} (by p99)")
+    if len(chain.segmenter.voters) > 1:  # issue 13's targets for a whole-body performer
+        per_core = budget_ms / np.percentile(ms, 99)
+        print(f"whole body ({len(chain.segmenter.voters)} limbs): p99 <= 6 ms: "
+              f"{'met' if np.percentile(ms, 99) <= 6 else 'NOT met'}; offline >= 10x: "
+              f"{'met' if duration_s / total_s >= 10 else 'NOT met'}; >= 10 performers on 2 cores (by p99, "
+              f"{2 * per_core:.1f}): {'met' if 2 * per_core >= 10 else 'NOT met'}")
     print(f"targets: p99 <= 10 ms per frame: {'met' if np.percentile(ms, 99) <= 10 else 'NOT met'}; "
           f"offline >= 10x real time: {'met' if duration_s / total_s >= 10 else 'NOT met'}")
     return 0

@@ -164,7 +164,7 @@ def _cpu_row(cpu: dict) -> str:
 
 def compare(args) -> int:
     from livelaban.config import Config, replace_in
-    from livelaban.wiring import load_model
+    from livelaban.wiring import load_models
 
     if shutil.which("chromium") is None or shutil.which("chromedriver") is None:
         print("bench_live --monitor needs chromium and chromedriver (Debian: chromium chromium-driver)")
@@ -172,7 +172,7 @@ def compare(args) -> int:
     if args.pin:  # before any thread of ours starts (the model's, the server's): they inherit it
         os.sched_setaffinity(0, {0})
     cfg = replace_in(replace_in(Config(), "model.path", args.model), "model.threads", args.threads)
-    model = load_model(cfg)
+    model = load_models(cfg)
     print(f"{args.file}: first {args.seconds:g} s replayed in real time, {args.rounds} rounds; {model!r}; "
           f"onnxruntime threads {args.threads}")
     print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start (and after each run, below)"

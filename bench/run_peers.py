@@ -188,7 +188,7 @@ def wins(rows: list[dict]) -> list[str]:
 
 def _livelaban_setup(args):
     from livelaban.config import Config, load_config, replace_in
-    from livelaban.wiring import load_model
+    from livelaban.wiring import load_models
 
     if args.tiny:
         sys.path.insert(0, str(ROOT / "tests"))
@@ -199,8 +199,8 @@ def _livelaban_setup(args):
     cfg = load_config(args.config) if args.config else Config()
     if args.model:
         cfg = replace_in(cfg, "model.path", args.model)
-    model = load_model(cfg)
-    return cfg, model, repr(model)
+    model = load_models(cfg)
+    return cfg, model, '; '.join(repr(m) for m in model.values())
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -256,12 +256,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from livelaban.config import Config, replace_in
-    from livelaban.wiring import load_model
+    from livelaban.wiring import load_models
 
     base = replace_in(Config(), "model.path", args.model)
-    model = load_model(base)
+    model = load_models(base)
     out = ["# Segmentation results", "",
-           f"Made by `python bench/run_results.py` with {model!r} and the defaults of `config.yaml` "
+           f"Made by `python bench/run_results.py` with {'; '.join(repr(m) for m in model.values())} and the defaults of `config.yaml` "
            f"(scorer confidence {base.scorer.confidence}, {base.scorer.vote} votes, start votes weighing "
            f"{base.scorer.start_weight:g}; final picker `{base.peaks.method}`, provisional "
            f"`{base.peaks.provisional_method}`; for the paper's pickers: threshold window {base.peaks.window}, "

@@ -129,15 +129,15 @@ def soak_replay(args) -> int:
 
     from livelaban.config import Config
     from livelaban.pipeline import Pipeline
-    from livelaban.wiring import chain_factory, load_model
+    from livelaban.wiring import chain_factory, load_models
 
     cfg = Config()
-    model = load_model(cfg)
+    model = load_models(cfg)
     hole, osc = osc_hole()
     sink = HashSink()
     url = f"replay:{args.file}?speed={args.speed:g}&loop=1"
     print(f"soak: {url} for {args.minutes:g} min of wall clock ({args.minutes * args.speed:g} min of session); "
-          f"{model.describe()}; pid {os.getpid()}", flush=True)
+          f"{'; '.join(m.describe() for m in model.values())}; pid {os.getpid()}", flush=True)
     with open_driver(url) as driver:
         info = next(iter(driver.streams.values()))
         start = time.monotonic()
@@ -168,15 +168,15 @@ def soak_natnet(args) -> int:
 
     from livelaban.config import Config
     from livelaban.pipeline import Pipeline
-    from livelaban.wiring import chain_factory, load_model
+    from livelaban.wiring import chain_factory, load_models
 
     cfg = Config()
-    model = load_model(cfg)
+    model = load_models(cfg)
     server = NatNetSoakServer(ROOT / "replay" / "demo.c3d", n_performers=args.performers)
     hole, osc = osc_hole()
     sink = HashSink()
     print(f"soak: NatNet on loopback, {args.performers} performers at {server.rate_hz:g} Hz for "
-          f"{args.minutes:g} min; {model.describe()}; pid {os.getpid()}", flush=True)
+          f"{args.minutes:g} min; {'; '.join(m.describe() for m in model.values())}; pid {os.getpid()}", flush=True)
     with open_driver(server.url) as driver:
         stop = threading.Event()
         sender = threading.Thread(target=server.serve, args=(stop,), daemon=True)

@@ -26,6 +26,7 @@ sys.path.insert(0, str(ROOT))
 
 def session_file(seed: int, directory: Path) -> tuple[Path, list[int]]:
     from livelaban.drivers.formats.c3d import write_c3d
+
     from livelaban.train.session import generate_session, transitions
 
     rec, boundaries = generate_session(seed=seed)

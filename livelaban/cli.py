@@ -42,10 +42,10 @@ def _settings(args: argparse.Namespace):
 
 def _segment_run(args: argparse.Namespace, *, keep_trace: bool = False):
     """Run a recording through the whole pipeline as fast as it goes; return (pipeline, events, cfg)."""
-    from livelaban.wiring import load_model, run_offline, source_url
+    from livelaban.wiring import load_models, run_offline, source_url
 
     cfg, _ = _settings(args)
-    pipe, events = run_offline(source_url(args.file, speed0=True), cfg, load_model(cfg), keep_trace=keep_trace)
+    pipe, events = run_offline(source_url(args.file, speed0=True), cfg, load_models(cfg), keep_trace=keep_trace)
     for note in pipe.notes:
         print(f"livelaban: {note}", file=sys.stderr)
     return pipe, events, cfg
@@ -127,17 +127,18 @@ def _cmd_run(args: argparse.Namespace, *, hold: bool = False) -> int:
     from livelaban.output.printing import PrintSink, status_line
     from livelaban.pipeline import Pipeline
     from livelaban.stage import Sink
-    from livelaban.wiring import chain_factory, load_model, resolve_url
+    from livelaban.wiring import chain_factory, load_models, resolve_url
 
     cfg, base = _settings(args)
     url = resolve_url(args.url or cfg.source.url, base)
-    model = load_model(cfg)
+    model = load_models(cfg)
     targets = args.osc or cfg.osc.targets
     sinks: list[Sink] = [PrintSink(rate_hz=cfg.resample.rate_hz)]
     osc = OscSink(targets, prefix=cfg.osc.prefix) if targets else None
     if osc is not None:
         sinks.insert(0, osc)
-    print(f"livelaban: {url} -> OSC {', '.join(targets) or '(none)'}; model {model.describe()}", file=sys.stderr)
+    described = "; ".join(f"{kind}: {m.describe()}" for kind, m in model.items())
+    print(f"livelaban: {url} -> OSC {', '.join(targets) or '(none)'}; models {described}", file=sys.stderr)
     max_us = cfg.source.cpu_latency_us
     if args.cpu_latency_us is not None:  # the command line decides; a negative bound there means none
         max_us = args.cpu_latency_us if args.cpu_latency_us >= 0 else None

@@ -63,6 +63,7 @@ class NormalizeConfig:
 @dataclass(frozen=True)
 class ModelConfig:
     path: str = ""
+    leg_path: str = ""
     threads: int = 1
     # ensemble: the paper's 121 boundary-variant nets per factor (livelaban/models/effort.onnx); distilled: one
     # net per factor on the unshifted segment (effort-distilled.onnx; the scorer's max_shift is then the

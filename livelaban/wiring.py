@@ -13,18 +13,23 @@ from livelaban.config import Config
 from livelaban.errors import ConfigError
 
 
-def load_model(cfg: Config, data: bytes | None = None, *, source: str = "<bytes>"):
-    """The Effort model that `cfg` names (model.path, else the one shipped for model.mode), or the model
-    serialised in `data` (a batch worker's copy of the bytes its parent read), checked against the settings.
+def load_model(cfg: Config, data: bytes | None = None, *, source: str = "<bytes>", limb: str = "arm"):
+    """The Effort model of a limb kind that `cfg` names (model.path for arms, model.leg_path for legs, else the
+    one shipped for model.mode and the kind), or the model serialised in `data` (a batch worker's copy of the
+    bytes its parent read), checked against the settings; a model trained for the other kind is refused.
 
     model.mode must be the model's: an ensemble's boundary variants must be scorer.max_shift's; a distilled
     model has one variant, (0, 0), and the scorer takes its max_shift (0) from it (docs/decisions.md 33)."""
     from livelaban.effort.model import EffortModel
 
     if data is None:
-        model = EffortModel.load(cfg.model.path or None, threads=cfg.model.threads, mode=cfg.model.mode)
+        path = cfg.model.leg_path if limb == "leg" else cfg.model.path
+        model = EffortModel.load(path or None, threads=cfg.model.threads, mode=cfg.model.mode, limb=limb)
     else:
         model = EffortModel(data, threads=cfg.model.threads, source=source)
+    if model.limb != limb:
+        key = "model.leg_path" if limb == "leg" else "model.path"
+        raise ConfigError(f"{key}: the model {model.source} was trained for {model.limb}s, not {limb}s")
     if abs(model.rate_hz - cfg.resample.rate_hz) > 1e-9:
         raise ConfigError(
             f"resample.rate_hz: {cfg.resample.rate_hz:g} Hz, but the model {model.source} was trained at "
@@ -47,6 +52,21 @@ def load_model(cfg: Config, data: bytes | None = None, *, source: str = "<bytes>
             f"of ±{shift} frames"
         )
     return model
+
+
+def model_kinds(cfg: Config) -> list[str]:
+    """The limb kinds `markers.limbs` names, arm first."""
+    from livelaban.capture.limbs import split_limb
+
+    kinds = {split_limb(limb)[1] for limb in cfg.markers.limbs}
+    return [k for k in ("arm", "leg") if k in kinds]
+
+
+def load_models(cfg: Config, data: dict | None = None) -> dict:
+    """`load_model` for each limb kind `markers.limbs` names: kind → model (`data`: kind → (bytes, source))."""
+    if data is None:
+        return {kind: load_model(cfg, limb=kind) for kind in model_kinds(cfg)}
+    return {kind: load_model(cfg, blob, source=src, limb=kind) for kind, (blob, src) in data.items()}
 
 
 def as_models(model) -> dict:
@@ -188,11 +208,10 @@ def model_points(rec, cfg: Config, *, side: str | None = None, kind: str = "arm"
     overrides `markers.side`, `kind` is "arm" or "leg"."""
     import numpy as np
 
+    from livelaban.capture.limbs import limb_overrides
     from livelaban.capture.markers import MarkerMap
     from livelaban.capture.normalize import normalize_offline
     from livelaban.capture.resample import resample_offline
-
-    from livelaban.capture.limbs import limb_overrides
 
     limb_side = side or cfg.markers.side
     overrides = limb_overrides(cfg.markers.map, f"{limb_side}_{kind}", side=cfg.markers.side)

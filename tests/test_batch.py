@@ -211,11 +211,12 @@ def test_pooled_scores_are_the_scores_of_the_files_put_end_to_end():
 def test_outputs_are_current_only_for_the_same_input_settings_and_bytes(tmp_path):
     take = tmp_path / "take.trc"
     take.write_bytes((DATA / "trc" / "pyomeca_markers.trc").read_bytes())
-    cfg, model = Config(), b"model bytes"
+    cfg, model = Config(), {"arm": (b"model bytes", "a"), "leg": (b"leg bytes", "l")}
+    other = {"arm": (b"model bytes", "a"), "leg": (b"other leg", "l")}
     key = settings_sha256(cfg, model)
     assert settings_sha256(replace_in(cfg, "osc.targets", []), model) == key  # not read offline
     assert settings_sha256(replace_in(cfg, "peaks.min_peak", 3.0), model) != key
-    assert settings_sha256(cfg, b"other model") != key
+    assert settings_sha256(cfg, other) != key
     from livelaban.batch.job import JobResult
 
     job = Job(str(take), "take.trc", input_sha256(take))
@@ -225,7 +226,7 @@ def test_outputs_are_current_only_for_the_same_input_settings_and_bytes(tmp_path
         with open(take, "ab") as fh:
             fh.write(b"\n")
         assert store.finished(Job(str(take), "take.trc", input_sha256(take))) is None  # new content
-    with OutputStore(tmp_path / "out", settings_sha256(cfg, b"other model")) as store:
+    with OutputStore(tmp_path / "out", settings_sha256(cfg, other)) as store:
         assert store.finished(job) is None
     with OutputStore(tmp_path / "out", key) as store:
         assert store.finished(job) is not None

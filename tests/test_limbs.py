@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from livelaban.drivers.formats import read_recording
+from tinymodel import DEMO, demo_setup, feature_rows, model_lag
 
 from livelaban.capture.frame import Frame, StreamInfo
 from livelaban.capture.limbs import LIMBS, Limb, LimbStreams, limb_overrides, map_limbs
@@ -19,7 +20,6 @@ from livelaban.pipeline import Pipeline
 from livelaban.segment.histogram import histogram_offline
 from livelaban.segment.scorer import score_offline
 from livelaban.wiring import build_segmenter, chain_factory
-from tinymodel import DEMO, demo_setup, feature_rows, model_lag
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 TENNIS = DATA / "c3d" / "ktk_kinematics_tennis_serve.c3d"

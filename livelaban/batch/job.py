@@ -66,13 +66,14 @@ def input_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def settings_sha256(cfg: Config, model_data: bytes) -> str:
+def settings_sha256(cfg: Config, model_data: dict) -> str:
     """sha256 of what decides a file's output: every setting the offline run reads (not source or osc), the
-    model's bytes and livelaban's version."""
+    models' bytes (`model_data`: limb kind → (bytes, source)) and livelaban's version."""
     from livelaban import __version__
 
     settings = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in ("source", "osc")}
-    settings["model"] = {"threads": cfg.model.threads, "sha256": hashlib.sha256(model_data).hexdigest()}
+    settings["model"] = {"threads": cfg.model.threads, "mode": cfg.model.mode,
+                         "sha256": {kind: hashlib.sha256(blob).hexdigest() for kind, (blob, _) in model_data.items()}}
     settings["livelaban"] = __version__
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()
 
@@ -101,11 +102,11 @@ def segment_job(job: Job, cfg: Config, model) -> JobResult:
 _WORKER: dict = {}
 
 
-def init_worker(cfg: Config, model_data: bytes, model_source: str) -> None:
-    """A pool worker's initializer: its one model session, built from the bytes its parent read."""
-    from livelaban.wiring import load_model
+def init_worker(cfg: Config, model_data: dict) -> None:
+    """A pool worker's initializer: its one model session per limb kind, built from the bytes its parent read."""
+    from livelaban.wiring import load_models
 
-    _WORKER["cfg"], _WORKER["model"] = cfg, load_model(cfg, model_data, source=model_source)
+    _WORKER["cfg"], _WORKER["model"] = cfg, load_models(cfg, model_data)
 
 
 def worker_job(job: Job) -> JobResult:

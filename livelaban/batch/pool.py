@@ -41,9 +41,9 @@ def _one_thread_children():
 class PoolBackend:
     """`run(jobs)` on `workers` local processes."""
 
-    def __init__(self, workers: int, cfg: Config, model_data: bytes, model_source: str) -> None:
+    def __init__(self, workers: int, cfg: Config, model_data: dict) -> None:
         self.workers = workers
-        self.initargs = (cfg, model_data, model_source)
+        self.initargs = (cfg, model_data)
 
     def describe(self) -> str:
         return f"a pool of {self.workers} worker process{'es' if self.workers != 1 else ''}"

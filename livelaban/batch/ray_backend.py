@@ -21,10 +21,10 @@ from livelaban.errors import ConfigError
 class _Segmenter:
     """The body of a Ray actor: settings and one model session, built once."""
 
-    def __init__(self, cfg: Config, model_data: bytes, model_source: str) -> None:
-        from livelaban.wiring import load_model
+    def __init__(self, cfg: Config, model_data: dict) -> None:
+        from livelaban.wiring import load_models
 
-        self.cfg, self.model = cfg, load_model(cfg, model_data, source=model_source)
+        self.cfg, self.model = cfg, load_models(cfg, model_data)
 
     def work(self, job: Job) -> JobResult:
         return segment_job(job, self.cfg, self.model)
@@ -41,10 +41,9 @@ def _ray():
 class RayBackend:
     """`run(jobs)` on Ray actors: `workers` of them, or one per CPU of the cluster when None."""
 
-    def __init__(self, address: str | None, workers: int | None, cfg: Config, model_data: bytes,
-                 model_source: str) -> None:
+    def __init__(self, address: str | None, workers: int | None, cfg: Config, model_data: dict) -> None:
         self.address, self.workers = address, workers
-        self.cfg, self.model_data, self.model_source = cfg, model_data, model_source
+        self.cfg, self.model_data = cfg, model_data
         self.ray = _ray()  # not installed: said before any file is looked at
 
     def describe(self) -> str:
@@ -75,7 +74,7 @@ class RayBackend:
         n = self.workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
 
         def new_actor():
-            return actor_cls.remote(self.cfg, model_ref, self.model_source)
+            return actor_cls.remote(self.cfg, model_ref)
 
         idle = [new_actor() for _ in range(min(n, len(jobs)))]
         queue = deque(jobs)

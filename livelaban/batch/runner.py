@@ -85,19 +85,19 @@ class Progress:
             self.bar.close()
 
 
-def _backend(cfg: Config, model_data: bytes, model_source: str, jobs: int | None, ray: str | None):
+def _backend(cfg: Config, model_data: dict, jobs: int | None, ray: str | None):
     if jobs is not None and jobs < 1:
         raise ConfigError(f"--jobs must be >= 1, got {jobs}")
     if ray is None:
         from livelaban.batch.pool import PoolBackend
 
-        return PoolBackend(jobs or os.cpu_count() or 1, cfg, model_data, model_source)
+        return PoolBackend(jobs or os.cpu_count() or 1, cfg, model_data)
     if ray and Path(ray).exists():
         raise ConfigError(f"--ray took {ray!r} as a cluster address, but it is a file or folder; write "
                           f"--ray=ADDRESS, or put --ray after the inputs")
     from livelaban.batch.ray_backend import RayBackend
 
-    return RayBackend(ray or None, jobs, cfg, model_data, model_source)
+    return RayBackend(ray or None, jobs, cfg, model_data)
 
 
 def _row(name: str, status: str, error: str | None, stats: FileStats | None, seconds: float, rate_hz: float):
@@ -116,13 +116,14 @@ def run_batch(inputs: list[str], outdir: str | Path, cfg: Config, *, jobs: int |
     `ray`: None for the local pool; "" for a local Ray; an address ("auto", "ray://host:10001") to join one.
     """
     from livelaban.effort.model import EffortModel
-    from livelaban.wiring import load_model
+    from livelaban.wiring import load_models, model_kinds
 
     t0 = time.monotonic()
     outdir = Path(outdir)
-    model_data, model_source = EffortModel.read_bytes(cfg.model.path or None)
-    load_model(cfg, model_data, source=model_source)  # a model that does not fit the settings stops here
-    backend = _backend(cfg, model_data, model_source, jobs, ray)
+    model_data = {kind: EffortModel.read_bytes((cfg.model.leg_path if kind == "leg" else cfg.model.path) or None,
+                                               mode=cfg.model.mode, limb=kind) for kind in model_kinds(cfg)}
+    load_models(cfg, model_data)  # a model that does not fit the settings stops here
+    backend = _backend(cfg, model_data, jobs, ray)
     rate = cfg.resample.rate_hz
     paths = discover(inputs, exclude=outdir)
     names = output_names(paths)

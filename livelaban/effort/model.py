@@ -42,6 +42,16 @@ FORMAT_V3 = "livelaban-effort-ensemble/3"  # X [M, F] -> A [M, N, H] and AG [B, 
 FORMATS = (FORMAT_V1, FORMAT_V2, FORMAT_V3)
 _HALVES = {FORMAT_V2: ("Z", "ZG"), FORMAT_V3: ("A", "AG")}  # (first half's output, second half's input)
 SHIPPED = {"ensemble": "effort.onnx", "distilled": "effort-distilled.onnx"}  # model.mode -> file in livelaban/models
+
+
+def shipped_name(mode: str, limb: str = "arm") -> str:
+    """The file in livelaban/models shipped for `mode` and the limb kind: effort.onnx, effort-leg.onnx,
+    effort-distilled.onnx, effort-leg-distilled.onnx."""
+    if mode not in SHIPPED:
+        raise ModelError(f"mode must be one of {list(SHIPPED)}, got {mode!r}")
+    if limb not in ("arm", "leg"):
+        raise ModelError(f"limb must be 'arm' or 'leg', got {limb!r}")
+    return SHIPPED[mode] if limb == "arm" else SHIPPED[mode].replace("effort", "effort-leg", 1)
 _REQUIRED_META = ("format", "feature_names", "feature_index", "shifts", "rate_hz", "seed", "version", "factors", "classes")
 
 
@@ -103,14 +113,14 @@ class EffortModel:
         return (_from_pickle, (self._data, self.threads, self.source))
 
     @staticmethod
-    def read_bytes(path: str | Path | None = None, *, mode: str = ModelConfig.mode) -> tuple[bytes, str]:
-        """The serialised model at `path` (when None, the one shipped for `mode`: `SHIPPED`) and the name `load`
-        gives it."""
+    def read_bytes(path: str | Path | None = None, *, mode: str = ModelConfig.mode,
+                   limb: str = "arm") -> tuple[bytes, str]:
+        """The serialised model at `path` (when None, the one shipped for `mode` and the `limb` kind, "arm" or
+        "leg": `shipped_name`) and the name `load` gives it."""
         if path is None or str(path) == "":
-            if mode not in SHIPPED:
-                raise ModelError(f"mode must be one of {list(SHIPPED)}, got {mode!r}")
-            ref = resources.files("livelaban") / "models" / SHIPPED[mode]
-            source = f"livelaban/models/{SHIPPED[mode]} (shipped)"
+            name = shipped_name(mode, limb)
+            ref = resources.files("livelaban") / "models" / name
+            source = f"livelaban/models/{name} (shipped)"
             try:
                 return ref.read_bytes(), source
             except OSError as exc:
@@ -122,10 +132,10 @@ class EffortModel:
 
     @classmethod
     def load(cls, path: str | Path | None = None, *, threads: int = ModelConfig.threads,
-             mode: str = ModelConfig.mode) -> EffortModel:
+             mode: str = ModelConfig.mode, limb: str = "arm") -> EffortModel:
         """Load the model at `path`, or when None the shipped `livelaban/models/effort.onnx` (`mode` "ensemble")
         or `effort-distilled.onnx` ("distilled")."""
-        data, source = cls.read_bytes(path, mode=mode)
+        data, source = cls.read_bytes(path, mode=mode, limb=limb)
         return cls(data, threads=threads, source=source)
 
     @classmethod
@@ -280,6 +290,12 @@ class EffortModel:
         if self.format == FORMAT_V1:
             return self._sess.run(["S"], {"X": np.ascontiguousarray(g)})[0]
         return self._sess.run(["S"], {self._second: np.ascontiguousarray(g), "X": self._no_x})[0]
+
+    @property
+    def limb(self) -> str:
+        """The limb kind the nets were trained for: "leg" for `livelaban train --limb leg` (metadata `limb`), else
+        "arm"."""
+        return "leg" if self.meta.get("limb") == "leg" else "arm"
 
     @property
     def mode(self) -> str:
