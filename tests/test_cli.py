@@ -25,6 +25,7 @@ def config_file(tmp_path_factory):
     cfg = demo_setup(tmp_path_factory.mktemp("model"), end_s=24.0)["cfg"]
     path = tmp_path_factory.mktemp("cfg") / "config.yaml"
     path.write_text(yaml.safe_dump({
+        "markers": {"limbs": ["right_arm"]},  # the tiny model is an arm's
         "model": {"path": cfg.model.path},
         "scorer": {"max_shift": 1, "confidence": cfg.scorer.confidence},
         "peaks": {"min_peak": cfg.peaks.min_peak},
@@ -118,7 +119,7 @@ def test_run_sends_to_osc_and_prints_boundaries(tmp_path, config_file):
         printed = [line for line in proc.stdout.splitlines() if line.startswith("boundary final")]
         assert printed and "status:" in proc.stderr and "done:" in proc.stderr
         first = proc.stderr.splitlines()[0]  # the model it loaded, named with its accuracy, comes first
-        assert "model " in first and "tiny.onnx, accuracy unknown" in first  # a test model has no report
+        assert "models arm: " in first and "tiny.onnx, accuracy unknown" in first  # a test model has no report
         got = dump.messages(len(printed), timeout_s=3.0)
         finals = [m for m in got if m[0] == "/livelaban/boundary" and m[2][-1] == "final"]
         while len(finals) < len(printed):
