@@ -208,3 +208,13 @@ def test_the_chain_says_once_which_limbs_vote(tiny):
     ]
     assert pipe.chains["p1"].limbs.names == ("right_arm", "left_arm")
     assert any(isinstance(e, Boundary) for e in events)
+
+
+def test_vmc_bones_map_all_four_limbs():
+    from livelaban.drivers.vmc_skeleton import HUMAN_BONES
+
+    maps, missing = map_limbs(HUMAN_BONES, limbs=LIMBS, preset="auto")
+    assert missing == [] and {m.preset for m in maps} == {"bvh"}
+    left_leg = maps[3].sources
+    assert (left_leg["ankle"], left_leg["knee"], left_leg["hip"]) == (("LeftFoot",), ("LeftLowerLeg",), ("LeftUpperLeg",))
+    assert left_leg["pelvis"] == ("LeftUpperLeg", "RightUpperLeg")
