@@ -41,8 +41,10 @@ normalize:
   scale_frames: 30
 
 model:
-  # The Effort model (ONNX). Empty: the model shipped in the package.
+  # The arms' Effort model (ONNX). Empty: the model shipped in the package for model.mode.
   path: ""
+  # The legs' Effort model (trained for legs: livelaban train --limb leg). Empty: the shipped one.
+  leg_path: ""
   # onnxruntime intra-op threads (1 keeps a core free for capture and OSC).
   threads: 1
   # ensemble: the paper's 121 boundary-variant nets per factor, averaged (livelaban/models/effort.onnx);

@@ -238,8 +238,9 @@ def main(argv: list[str] | None = None) -> int:
            "Cost: online methods' mean time per model frame of the algorithm alone on ready inputs, "
            "offline methods' total time; the last column is livelaban's per-frame time over the peer's, "
            "measured in this run on the same machine.", "",
-           "Inputs (`bench/peers/data.py`): livelaban and the kinematic peer get livelaban's five normalised "
-           "right-arm points; the other peers get every joint (CMU) or marker (demo), resampled to 30 Hz by "
+           "Inputs (`bench/peers/data.py`): livelaban runs its whole chain on the take, every limb it names "
+           "voting (both arms with the arm nets, both legs with the leg nets, `markers.limbs`); the kinematic "
+           "peer gets livelaban's five normalised right-arm points; the other peers get every joint (CMU) or marker (demo), resampled to 30 Hz by "
            "livelaban's resampler, root-relative and heading-normalised with livelaban's normaliser basis. "
            "Every peer's setting was frozen on 86_01 against the Bonn boundaries by `bench/peers/tune.py`.", ""]
     peer_rows: dict[str, list[dict]] = {}
@@ -335,8 +336,8 @@ def reading(peer_rows: dict[str, list[dict]]) -> list[str]:
             f"- **Features.** On the Bonn intervals, whose rate livelaban is nearer, it still trails "
             f"({f1(ll_n):.2f} at ±0.5 s against {best['name']}'s {f1(best):.2f}). 86_01 is a whole-body take: "
             f"its Bonn classes are move, turn, jump, punch and kick, and most of those boundaries change what the "
-            f"legs and the trunk do; livelaban and the kinematic peer watch the right arm only, the Barbič "
-            f"methods, BOCPD and ruptures every joint.")
+            f"legs and the trunk do; livelaban rates both arms and both legs (not the trunk), the kinematic peer "
+            f"watches the right wrist, the Barbič methods, BOCPD and ruptures every joint.")
         kin = row(bonn, "kinematic speed minima")
         if kin:
             lines.append(
