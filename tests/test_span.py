@@ -60,19 +60,20 @@ def test_a_span_is_the_mean_of_the_offline_scorers_candidates(points, model):
 
 
 def test_a_segment_events_effort_is_the_effort_of_its_span(points, model):
-    """The live loop's first Segment events against `rate_span` on the offline model frames of their span: the
-    mean over both arms' rated segments inside it (the demo has two arms; every limb votes and rates)."""
+    """The live loop's first Segment events against `rate_span` on the offline model frames of their span. Both
+    of the demo's arms are watched; the left one rests (it moves less than `scorer.min_extent`), so it neither
+    votes nor rates (decision 31): a segment's Effort is the right arm's alone, not the mean with the left's."""
     with open_driver(f"replay:{DEMO}?speed=0") as driver:
         pipe = Pipeline(driver, chain_factory(Config(), model), [], status_interval_s=1e9, strict=True)
         segs = [e for e in itertools.islice(pipe.run(), 40) if isinstance(e, Segment)][:3]
+        assert pipe.chains["0"].limbs.names == ("right_arm", "left_arm")
     left = model_points(read_recording(DEMO), Config(), side="left")
     for seg in segs:
         right_span = rate_span(points, seg.start, seg.end, model=model)
         left_span = rate_span(left, seg.start, seg.end, model=model)
-        n_r, n_l = right_span.n_segments, left_span.n_segments
-        assert n_r == n_l > 5
-        both = [(right_span.effort[f] * n_r + left_span.effort[f] * n_l) / (n_r + n_l) for f in FACTORS]
-        np.testing.assert_allclose(both, seg.effort, atol=1e-4)
+        assert right_span.n_segments == left_span.n_segments > 5
+        np.testing.assert_allclose([right_span.effort[f] for f in FACTORS], seg.effort, atol=1e-4)
+        assert max(abs(left_span.effort[f] - right_span.effort[f]) for f in FACTORS) > 0.05  # it would matter
 
 
 def test_windows_and_short_spans(points, model):

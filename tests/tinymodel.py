@@ -81,7 +81,7 @@ def demo_setup(tmpdir: Path, *, end_s: float = 24.0) -> dict:
     cfg = config_from_dict({
         "markers": {"limbs": ["right_arm"]},  # the paper's one arm: the offline references here are one limb's
         "model": {"path": str(path)},
-        "scorer": {"max_shift": 1, "confidence": confidence},
+        "scorer": {"max_shift": 1, "confidence": confidence, "min_extent": 0.0},  # every segment votes
         "peaks": {"min_peak": float(hist.max() / 4)},
         "osc": {"targets": []},
     })

@@ -33,10 +33,13 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from livelaban.capture.normalize import normalize_offline
+from livelaban.effort.model import EffortModel
 from livelaban.effort.span import CandidateRatings
 from livelaban.output.events import FACTORS
 from livelaban.train.corpus import generate_corpus
-from livelaban.train.export import FactorModel, build_ensemble
+from livelaban.train.export import FactorModel, build_ensemble, numpy_forward
+from livelaban.train.leg_session import leg_session_points
+from livelaban.train.legs import generate_leg_corpus
 from livelaban.train.miscut import distance_to
 from livelaban.train.mlp import fit_mlp
 from livelaban.train.segments import segment_features
@@ -129,8 +132,6 @@ def arm_takes(n_performers: int) -> TakeSource:
 def leg_sessions(duration_s: float) -> SessionSource:
     """The leg's generated sessions (`leg_session.leg_session_points`): with holds for an even seed, flowing for
     an odd one (as the leg ensemble's training alternates them)."""
-    from livelaban.train.leg_session import leg_session_points
-
     def source(seed: int) -> tuple[np.ndarray, list[int]]:
         points, strokes, _ = leg_session_points(seed, duration_s=duration_s, flowing=seed % 2 == 1)
         return points, transitions(strokes)
@@ -140,8 +141,6 @@ def leg_sessions(duration_s: float) -> SessionSource:
 
 def leg_takes(n_performers: int) -> TakeSource:
     """The leg corpus's takes (`legs.generate_leg_corpus`), normalised as its training normalises them."""
-    from livelaban.train.legs import generate_leg_corpus
-
     def source(seed: int) -> list[tuple[np.ndarray, int, int]]:
         if n_performers < 1:
             return []
@@ -321,8 +320,6 @@ def distill(model, model_bytes: bytes, *, seed: int = 0, settings: DistillSettin
                               extra={**meta, **extra})  # fmt: skip
 
     t0 = time.perf_counter()
-    from livelaban.effort.model import EffortModel  # the student as the scorer runs it
-
     student = EffortModel(export({}), threads=1, source="<distilled>")
     checks = []
     for i in range(s.check_sessions):
@@ -338,6 +335,4 @@ def distill(model, model_bytes: bytes, *, seed: int = 0, settings: DistillSettin
 
 def _forward(factors: list[FactorModel], x: np.ndarray) -> np.ndarray:
     """The distilled nets' ratings [m, 4, 3] of unshifted feature rows `x` [m, F] (float64 reference)."""
-    from livelaban.train.export import numpy_forward
-
     return numpy_forward(factors, np.asarray(x)[:, None, :])
