@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from livelaban.capture.markers import LEG_POINTS  # the rows of a leg take, in MODEL_POINTS' slots
 from livelaban.errors import LivelabanError
 from livelaban.train.corpus import (
     BODY_TO_WORLD,
@@ -35,8 +36,6 @@ from livelaban.train.leg_stroke import (
     plan_leg,
     sample_leg_performer,
 )
-
-LEG_POINTS = ("ankle", "knee", "hip", "pelvis", "centroid")  # the rows of a leg take, in MODEL_POINTS' slots
 
 
 def _primitive_index(primitive) -> int:
