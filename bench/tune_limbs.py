@@ -8,6 +8,11 @@ F1 at ±0.5 s against the gesture transitions and the mean error of matched pair
 mean. Rule (tune_segmenter's): of the settings whose mean F1 is within 0.02 of the best, the smallest error.
 
     python bench/tune_limbs.py [--seeds 1 2 3 4] [--grid 0 0.05 0.1 0.2 0.3]
+
+`--check-86` prints instead, as a check (never tuned on), CMU 86_01's F1 at ±0.5 s against its Bonn and
+behaviour boundaries (`bench/run_results.py`'s truths) for each set of voting limbs, at the shipped settings:
+
+    python bench/tune_limbs.py --check-86
 """
 
 from __future__ import annotations
@@ -50,6 +55,31 @@ def scores(pred: list[int], truth: list[int]) -> tuple[float, float]:
     return float(tol[0.5]["f1"]), float(tol[1.0]["mae_frames"])
 
 
+def check_86(base) -> int:
+    """CMU 86_01 with each set of voting limbs, the shipped settings otherwise."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    from run_results import run, truth_sets
+
+    from livelaban.output.events import Boundary
+    from livelaban.wiring import load_models
+
+    sets = [(name, url, truth) for name, url, truth in truth_sets() if "86_01" in name]
+    if not sets:
+        print("../shared/data/cmu86 is absent: nothing to check")
+        return 0
+    models = load_models(base)
+    for limbs in (["right_arm"], ["right_arm", "left_arm"], ["right_leg", "left_leg"],
+                  ["right_arm", "left_arm", "right_leg", "left_leg"]):
+        cfg = dataclasses.replace(base, markers=dataclasses.replace(base.markers, limbs=limbs))
+        cells = []
+        for name, url, truth in sets:
+            events, _, _ = run(url, cfg, models)
+            pred = [e.frame for e in events if isinstance(e, Boundary) and e.status == "final"]
+            cells.append(f"{name.split(': ')[1]} F1@0.5s {scores(pred, truth)[0]:.3f} ({len(pred)} found)")
+        print(f"{' + '.join(limbs):42s} " + "; ".join(cells), flush=True)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     from livelaban.config import Config
     from livelaban.wiring import load_model
@@ -57,8 +87,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4])
     ap.add_argument("--grid", type=float, nargs="+", default=[0.0, 0.05, 0.1, 0.2, 0.3])
+    ap.add_argument("--check-86", action="store_true", help="CMU 86_01 per set of voting limbs (a check)")
     args = ap.parse_args(argv)
     base = Config()
+    if args.check_86:
+        return check_86(base)
     model = load_model(base)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
