@@ -116,18 +116,24 @@ def tiny(tmp_path_factory):
     return demo_setup(tmp_path_factory.mktemp("limbs"))
 
 
-def _both_arms(tiny):
-    rec = tiny["rec"]
+@pytest.fixture(scope="module")
+def both_arms(tiny):
+    """The demo's two arms through `LimbStreams`, `[frames, 2, 5, 3]`, and each arm's offline ratings."""
+    rec, cfg, model = tiny["rec"], tiny["cfg"], tiny["model"]
     streams, maps = _limb_streams(rec, ["right_arm", "left_arm"])
     out = [item for k in range(rec.n_frames) for item in streams.process((rec.time_of(k), rec.positions[k]))]
-    return np.stack([p for _, p in out + streams.flush()])
+    points = np.stack([p for _, p in out + streams.flush()])
+    rated = []
+    for i in range(2):
+        rows = feature_rows(points[:, i], model.feature_index, min_len=18, max_len=102)[:-model_lag(points)]
+        rated.append((score_offline(rows, model, confidence=cfg.scorer.confidence)[1], len(rows)))
+    return points, rated
 
 
-def _votes_offline(points, tiny, weight, min_extent=0.0):
-    """One limb's votes through the offline scorer, weighted, with the min_extent rule applied by hand."""
-    cfg, model = tiny["cfg"], tiny["model"]
-    rows = feature_rows(points, model.feature_index, min_len=18, max_len=102)[:-model_lag(points)]
-    _, ratings = score_offline(rows, model, confidence=cfg.scorer.confidence)
+def _votes_offline(points, rated, tiny, weight, min_extent=0.0):
+    """One limb's votes from its offline ratings, weighted, with the min_extent rule applied by hand."""
+    cfg = tiny["cfg"]
+    ratings, n = rated
     votes = []
     for (s, e), r in ratings.items():
         if r.max(axis=1).min() < cfg.scorer.confidence:
@@ -137,20 +143,20 @@ def _votes_offline(points, tiny, weight, min_extent=0.0):
         if min_extent > 0 and not np.linalg.norm(span.max(axis=0) - span.min(axis=0)) >= min_extent:
             continue
         votes += [(s, weight), (e, weight)]
-    return votes, len(rows)
+    return votes, n
 
 
 @pytest.mark.parametrize("min_extent", [0.0, 0.3])
-def test_two_limbs_vote_into_one_histogram_by_weight_as_offline(tiny, min_extent):
-    points = _both_arms(tiny)
+def test_two_limbs_vote_into_one_histogram_by_weight_as_offline(tiny, both_arms, min_extent):
+    points, rated = both_arms
     cfg = dataclasses.replace(tiny["cfg"], markers=dataclasses.replace(tiny["cfg"].markers, weights={"left_arm": 0.5}),
                               scorer=dataclasses.replace(tiny["cfg"].scorer, min_extent=min_extent))
     seg = build_segmenter(cfg, tiny["model"], keep_trace=True, limbs=("right_arm", "left_arm"))
     for k, p in enumerate(points):
         seg.process((k, p))
     seg.flush()
-    right, n = _votes_offline(points[:, 0], tiny, 1.0, min_extent)
-    left, _ = _votes_offline(points[:, 1], tiny, 0.5, min_extent)
+    right, n = _votes_offline(points[:, 0], rated[0], tiny, 1.0, min_extent)
+    left, _ = _votes_offline(points[:, 1], rated[1], tiny, 0.5, min_extent)
     ref = histogram_offline(right + left, n)
     np.testing.assert_allclose(np.asarray(seg.trace)[:n], ref[:len(seg.trace)], atol=1e-9)
     if min_extent:  # the resting left arm spans a few millimetres: it casts no vote at all
@@ -159,8 +165,8 @@ def test_two_limbs_vote_into_one_histogram_by_weight_as_offline(tiny, min_extent
         assert left != []
 
 
-def test_an_occluded_limb_stops_voting_and_resumes(tiny):
-    points = _both_arms(tiny).copy()
+def test_an_occluded_limb_stops_voting_and_resumes(tiny, both_arms):
+    points = both_arms[0].copy()
     points[200:350, 0] = np.nan  # the right arm gone for 5 s
     cfg = tiny["cfg"]
     seg = build_segmenter(cfg, tiny["model"], limbs=("right_arm", "left_arm"))
