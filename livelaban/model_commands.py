@@ -1,0 +1,78 @@
+"""`livelaban train` and `livelaban distill`: the Effort models rebuilt from their seeds and written, with their
+reports, where the user asks (the shipped files only when asked plainly)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    import json
+
+    import livelaban
+    from livelaban.train.extras import require
+    from livelaban.train.pipeline import train
+
+    tqdm = require("tqdm").tqdm
+    shipped = (Path(livelaban.__file__).parent / "models" / "effort.onnx").resolve()
+    if args.limb == "leg":  # the leg model ships beside the arm's: livelaban/models/effort-leg.onnx
+        out = Path(args.output) if args.output else (Path("effort-leg-quick.onnx") if args.quick
+                                                     else shipped.with_name("effort-leg.onnx"))
+        if out.resolve() == shipped:
+            print(f"livelaban train: {out} is the shipped arm model; a leg model cannot replace it.", file=sys.stderr)
+            return 2
+    else:
+        out = Path(args.output) if args.output else Path("effort-quick.onnx" if args.quick else "effort.onnx")
+    if out.resolve() == shipped and not args.force:
+        print(f"livelaban train: {out} is the model shipped in the package; every `run` would use the new one. "
+              "Add --force to replace it.", file=sys.stderr)
+        return 2
+    report = Path(args.report) if args.report else out.with_name(f"{out.stem}-report.json")
+    bar = tqdm(total=1, desc="train", unit="step", file=sys.stderr)
+
+    def progress(stage: str, done: int, total: int) -> None:
+        bar.total = total
+        bar.set_description(stage)
+        bar.update(done - bar.n)
+
+    result = train(seed=args.seed, quick=args.quick, progress=progress, limb=args.limb)
+    bar.close()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(result.model)
+    report.write_text(json.dumps(result.report, indent=1) + "\n", encoding="utf-8")
+    avg = result.report["accuracy"]["average"]
+    print(
+        f"wrote {out} ({len(result.model) / 1e6:.2f} MB) and {report} in {result.report['train_time_s']:.0f} s; "
+        f"average balanced accuracy: static {avg['static_train']:.3f} train / {avg['static_test_perturbed']:.3f} "
+        f"held-out, variant {avg['variant_train']:.3f} train / {avg['variant_test_perturbed']:.3f} held-out",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _cmd_distill(args: argparse.Namespace) -> int:
+    import json
+
+    import livelaban
+    from livelaban.effort.model import EffortModel
+    from livelaban.train.distill import FULL, QUICK, distill
+
+    out = Path(args.out) if args.out else Path("effort-distilled-quick.onnx" if args.quick else "effort-distilled.onnx")
+    if args.quick and out.resolve() == (Path(livelaban.__file__).parent / "models" / "effort-distilled.onnx").resolve():
+        print(f"livelaban distill: {out} is the shipped distilled model; --quick would replace it with a toy",
+              file=sys.stderr)
+        return 2
+    data, source = EffortModel.read_bytes(args.model or None)
+    result = distill(EffortModel(data, source=source), data, seed=args.seed, settings=QUICK if args.quick else FULL,
+                     progress=lambda stage, done, total: print(f"livelaban distill: {stage}", file=sys.stderr))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(result.model)
+    report = out.with_name(f"{out.stem}-report.json")
+    report.write_text(json.dumps(result.report, indent=1) + "\n", encoding="utf-8")
+    held = result.report["agreement"]["held_out"]
+    votes = ", ".join(f"{h['vote_agreement']:.3f}" for h in held)
+    print(f"wrote {out} ({len(result.model) / 1e6:.2f} MB) and {report}; vote agreement with {source} on "
+          f"{len(held)} held-out sessions: {votes}", file=sys.stderr)
+    return 0
