@@ -446,6 +446,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limb", choices=("arm", "leg"), default="arm",
                    help="the corpus and sessions: arm (default) or leg (default output: the package's "
                         "models/effort-leg.onnx; ./effort-leg-quick.onnx with --quick)")
+    p.add_argument("--data", metavar="DIR", help="the real recordings whose movement pieces the arm corpus stylises "
+                   "(default: $LIVELABAN_DATA or ../shared/data; --quick uses them only when given)")
+    p.add_argument("--no-real", action="store_true",
+                   help="stylise synthetic base motions only (not the shipped recipe)")
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("distill", help="distil the Effort ensemble into one net per factor (model.mode: distilled)")

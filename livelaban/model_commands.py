@@ -8,6 +8,35 @@ import sys
 from pathlib import Path
 
 
+def data_dir(given: str | None) -> Path | None:
+    """The shared real recordings (`../shared/data`): `given`, else $LIVELABAN_DATA, else `../shared/data` from
+    the working directory or from the repository; None when none exists."""
+    import os
+
+    import livelaban
+
+    if given:
+        return Path(given)
+    env = os.environ.get("LIVELABAN_DATA")
+    candidates = [Path(env)] if env else []
+    candidates += [Path("../shared/data"), Path(livelaban.__file__).resolve().parents[2] / "shared" / "data"]
+    return next((c for c in candidates if c.is_dir()), None)
+
+
+def _real_bases(args: argparse.Namespace):
+    """The real base motions of the arm's other stylisation methods, and the folder they came from."""
+    from livelaban.train.realdata import real_arms, real_bases
+
+    if args.limb == "leg" or args.no_real or (args.quick and not args.data):  # --quick: synthetic unless --data
+        return [], None
+    folder = data_dir(args.data)
+    if folder is None or not folder.is_dir():
+        raise SystemExit(f"livelaban train: no real recordings at {args.data or '../shared/data'} (the shipped "
+                         "model's corpus stylises pieces of them); pass --data DIR, or --no-real to train on "
+                         "synthetic bases only (not the shipped recipe)")
+    return real_bases(real_arms(folder)), folder
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     import json
 
@@ -37,8 +66,16 @@ def _cmd_train(args: argparse.Namespace) -> int:
         bar.set_description(stage)
         bar.update(done - bar.n)
 
-    result = train(seed=args.seed, quick=args.quick, progress=progress, limb=args.limb)
+    bases, folder = _real_bases(args)
+    result = train(seed=args.seed, quick=args.quick, progress=progress, limb=args.limb, bases=bases)
     bar.close()
+    if folder is not None:  # issue #17 item 3: the new model against the descriptors on the real recordings
+        from livelaban.effort.model import EffortModel
+        from livelaban.train.realdata import descriptor_check, real_arms
+
+        check = descriptor_check(real_arms(folder, exclude=()), EffortModel(result.model, source=str(out)))
+        result.report["real_descriptor_check"] = check
+        result.report["real_data"] = str(folder)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(result.model)
     report.write_text(json.dumps(result.report, indent=1) + "\n", encoding="utf-8")

@@ -63,6 +63,8 @@ class Take:
     performer: int
     stroke_start: int
     stroke_end: int
+    method: str = "emote"  # the stylisation method (`livelaban.train.stylise.METHODS`)
+    base: str = ""  # the base motion a method other than EMOTE stylised (a primitive's or a recording's piece)
 
 
 # The body frame (x right, y up, z forward) is left-handed; a real person in a right-handed Y-up room with
@@ -84,6 +86,17 @@ def _primitive_index(primitive) -> int:
     if not 0 <= int(primitive) < len(PRIMITIVES):
         raise LivelabanError(f"primitive index must be in 0..{len(PRIMITIVES) - 1}, got {primitive!r}")
     return int(primitive)
+
+
+def place_in_room(body: np.ndarray, performer: Performer, rng: np.random.Generator) -> np.ndarray:
+    """Body-frame (wrist, elbow, shoulder, sternum) `[n, 4, 3]` metres → the take's `points` `[n, 5, 3]` float32:
+    the performer's facing ±15° per take (clipped to ±45°), floor position ±0.1 m, marker noise, centroid."""
+    rot = _yaw_matrix(np.clip(performer.yaw_deg + rng.uniform(-15.0, 15.0), -45.0, 45.0))
+    offset = np.array([performer.position_m[0], performer.sternum_height_m, performer.position_m[1]])
+    world = (body * BODY_TO_WORLD) @ rot.T + offset + rng.uniform(-0.1, 0.1, 3) * (1.0, 0.1, 1.0)
+    world += rng.normal(0.0, performer.marker_noise_m, world.shape)
+    centroid = world[:, :3].mean(axis=1, keepdims=True)
+    return np.concatenate([world, centroid], axis=1).astype(np.float32)
 
 
 def perform(
@@ -116,13 +129,7 @@ def perform(
     phases = rng.uniform(0.0, 2 * np.pi, (3, 3))
     t_s = frames / FPS + rng.uniform(0.0, 100.0)
     wrist, elbow, shoulder, sternum = _pose(plan, performer, tau, t_s, phases)
-    body = np.stack([wrist, elbow, shoulder, sternum], axis=1)
-    rot = _yaw_matrix(np.clip(performer.yaw_deg + rng.uniform(-15.0, 15.0), -45.0, 45.0))
-    offset = np.array([performer.position_m[0], performer.sternum_height_m, performer.position_m[1]])
-    world = (body * BODY_TO_WORLD) @ rot.T + offset + rng.uniform(-0.1, 0.1, 3) * (1.0, 0.1, 1.0)
-    world += rng.normal(0.0, performer.marker_noise_m, world.shape)
-    centroid = world[:, :3].mean(axis=1, keepdims=True)
-    points = np.concatenate([world, centroid], axis=1).astype(np.float32)
+    points = place_in_room(np.stack([wrist, elbow, shoulder, sternum], axis=1), performer, rng)
     return Take(
         points=points,
         factor=int(factor),

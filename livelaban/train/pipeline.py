@@ -32,6 +32,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from scipy.stats import spearmanr
 
 from livelaban.capture.normalize import normalize_offline
 from livelaban.effort.features import feature_names
@@ -50,12 +51,15 @@ from livelaban.train.mlp import MLP, balanced_weights, fit_mlp, one_hot
 from livelaban.train.segments import segment_features, valid_range
 from livelaban.train.selection import (
     FactorReport,
+    _standardise_fit,
     balanced_accuracy,
     fit_factor,
+    pca_components,
     select_factor,
 )
 from livelaban.train.session import session_points, transitions
 from livelaban.train.settings import FULL, QUICK, TrainSettings
+from livelaban.train.stylise import generate_styled
 
 Progress = Callable[[str, int, int], None]
 SESSION_SEEDS = 10_000  # training session i: SESSION_SEEDS + 100 * seed + i; check session i: 2 * SESSION_SEEDS + ...
@@ -198,6 +202,7 @@ class _Corpus:
     starts: np.ndarray
     ends: np.ndarray
     factor_of: np.ndarray  # the factor each take varied
+    methods: np.ndarray  # the stylisation method of each take (train/stylise.py METHODS)
     labels: dict[str, np.ndarray]  # per factor: the take's level, or neutral (1) for a take that varied another
     performers: np.ndarray
     train_mask: np.ndarray
@@ -205,11 +210,18 @@ class _Corpus:
     test_mask: np.ndarray
 
 
-def _corpus(s: TrainSettings, seed: int, clock: _Clock, limb: str = "arm") -> _Corpus:
+def _corpus(s: TrainSettings, seed: int, clock: _Clock, limb: str = "arm", bases=()) -> _Corpus:
     """Step 1 and 2 of docs/model.md: the corpus (the arm's or the leg's), normalised, its labels and the
-    performer split."""
-    generate = generate_leg_corpus if limb == "leg" else generate_corpus
-    takes = generate(seed=seed, n_performers=s.n_performers)
+    performer split. The arm's corpus holds the EMOTE takes and, per `s.methods`, the takes of the other
+    stylisation methods on synthetic and (`bases`) real base motions."""
+    if limb == "leg":
+        takes = generate_leg_corpus(seed=seed, n_performers=s.n_performers)
+    else:
+        takes = generate_corpus(seed=seed, n_performers=s.n_performers) if "emote" in s.methods else []
+        others = tuple(m for m in s.methods if m != "emote")
+        if others:
+            takes += generate_styled(seed=seed, n_performers=s.n_performers, methods=others, slots=s.method_slots,
+                                     real_bases=bases, real_fraction=s.real_fraction)
     clock.tick("corpus")
     points = [np.asarray(normalize_offline(np.asarray(t.points, dtype=np.float64), up_axis="y")) for t in takes]
     clock.tick("normalise")
@@ -222,6 +234,7 @@ def _corpus(s: TrainSettings, seed: int, clock: _Clock, limb: str = "arm") -> _C
     return _Corpus(
         takes=takes, points=points, starts=np.array([t.stroke_start for t in takes]),
         ends=np.array([t.stroke_end for t in takes]), factor_of=factor_of,
+        methods=np.array([t.method for t in takes]),
         labels={f: np.where(factor_of == f, levels, 1) for f in FACTORS}, performers=performers,
         train_mask=train_mask, val_mask=val_mask, test_mask=test_mask,
     )  # fmt: skip
@@ -312,17 +325,41 @@ def _evaluate(f: str, c: _Corpus, v: _Variants, fm: FactorModel, net: MLP, k0: i
     }
 
 
+def _lomo(s: TrainSettings, f: str, c: _Corpus, x_sel: np.ndarray, rep: FactorReport, seed: int) -> dict:
+    """Leave-one-method-out (issue #17): per method m, factor f's static net (the full model's selected
+    features, hidden size and weight decay; its standardisation and PCA refitted) trained on the training
+    performers' takes of every other method and scored on the held-out performers' takes of m: balanced
+    accuracy, and Spearman rho of (P(condensing) - P(indulging)) against the level. "all" is the full model's
+    static net on the held-out performers' takes of m (the in-method number, for comparison)."""
+    y = c.labels[f]
+    out: dict = {}
+    for m in sorted(set(c.methods.tolist()), key=list(s.methods).index):
+        fit, test = c.train_mask & (c.methods != m), c.test_mask & (c.methods == m)
+        mean, scale = _standardise_fit(x_sel[fit])
+        comp = pca_components((x_sel[fit] - mean) / scale, s.pca_variance)
+        z = ((x_sel - mean) / scale) @ comp
+        net = fit_mlp(z[fit], one_hot(y[fit]), n_hidden=rep.n_hidden, l2=rep.l2, sample_weight=balanced_weights(y[fit]),
+                      max_iter=s.max_iter, seed=seed + 1)
+        prob = net.predict(z[test])[0]
+        rho = spearmanr(prob[:, 2] - prob[:, 0], y[test]).statistic
+        out[m] = {"balanced_accuracy": balanced_accuracy(np.argmax(prob, axis=-1), y[test]),
+                  "spearman": float(rho) if np.isfinite(rho) else 0.0, "n_test": int(test.sum()),
+                  "n_train": int(fit.sum())}
+    return out
+
+
 def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = None, settings: TrainSettings | None = None,
-          limb: str = "arm") -> TrainResult:
+          limb: str = "arm", bases=()) -> TrainResult:
     """Train the Effort ensemble from the generated corpus of `limb` ("arm": the shipped effort.onnx; "leg":
-    effort-leg.onnx); deterministic for a given seed and machine."""
+    effort-leg.onnx); deterministic for a given seed, machine and `bases` (the real base motions of the
+    arm's other stylisation methods, `livelaban.train.realdata.real_bases`; none: synthetic bases only)."""
     if limb not in LIMBS:
         raise ValueError(f"limb must be one of {LIMBS}, got {limb!r}")
     s = settings or (QUICK if quick else FULL)
     if not set(s.miscut_factors) <= set(FACTORS):
         raise ValueError(f"miscut_factors must name factors of {FACTORS}, got {s.miscut_factors!r}")
     clock = _Clock(progress)
-    c = _corpus(s, seed, clock, limb)
+    c = _corpus(s, seed, clock, limb, bases)
     names = feature_names()
     clip_static: dict = {}
     x_all = np.concatenate([segment_features(p, [a], [b], None, clip_static) for p, a, b in zip(c.points, c.starts, c.ends)])
@@ -337,7 +374,7 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
     clock.tick("variant features")
     k0 = int(np.flatnonzero((v.shifts[:, 0] == 0) & (v.shifts[:, 1] == 0))[0])
     pos = {col: i for i, col in enumerate(v.union.tolist())}
-    factor_models, table = [], {}
+    factor_models, table, lomo = [], {}, {}
     for g, f in enumerate(FACTORS):
         cols = np.array([pos[col] for col in selected[f]], dtype=np.int64)
         mean, scale, comp, net, l2 = fit_factor(
@@ -348,11 +385,17 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
         factor_models.append(_fit_variants(s, g, f, c, v, cols, mean, scale, comp, net, l2))
         clock.tick(f"variants {f}")
         table[f] = _evaluate(f, c, v, factor_models[-1], net, k0)
+        if len(set(c.methods.tolist())) > 1:
+            lomo[f] = _lomo(s, f, c, v.x_var[:, k0][:, cols], reports[f], seed * 10 + g)
         clock.tick(f"evaluate {f}")
     table["average"] = {k: float(np.mean([table[f][k] for f in FACTORS])) for k in table[FACTORS[0]]}
     check = _check_sessions(s, seed, factor_models, v.shifts, v.union, limb)
     clock.tick("check sessions")
     report = _report(s, seed, quick, c, v, table, check, reports, n_usable=len(usable), clip_static=clip_static)
+    if lomo:
+        report["leave_one_method_out"] = lomo
+        report["methods"] = {m: int(np.sum(c.methods == m)) for m in dict.fromkeys(c.methods.tolist())}
+        report["real_bases"] = sorted({t.base for t in c.takes if t.method != "emote" and t.primitive < 0})
     if limb == "leg":  # the arm's report keeps its keys; a missing "limb" means the arm
         report = {"limb": limb, **report, "check_auc": check_auc(check)}
     model = _export(factor_models, v, reports, table, seed=seed, quick=quick, limb=limb)

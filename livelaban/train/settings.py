@@ -37,6 +37,9 @@ class TrainSettings:
     session_s: float = 75.0  # length of each of those sessions
     l2: float = 1e-3
     saliency_l2: float = 1e-2
+    methods: tuple[str, ...] = ("emote", "warp", "dynamics")  # stylisation methods of the arm corpus (train/stylise.py)
+    method_slots: int = 8  # takes per performer, factor and level of each method other than EMOTE
+    real_fraction: float = 0.5  # the share of those takes whose base is a piece of a real recording (when given)
 
 
 FULL = TrainSettings()
@@ -57,4 +60,5 @@ QUICK = TrainSettings(
     miscut_per_session=20,
     check_sessions=1,
     session_s=20.0,
+    method_slots=2,
 )
