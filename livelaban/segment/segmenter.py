@@ -53,6 +53,20 @@ from livelaban.segment.scorer import MAX_VOTE, IncrementalScorer
 from livelaban.stage import Picker, Stage
 
 
+def distal_extent(distal: np.ndarray) -> float:
+    """How far a limb's distal point (wrist, ankle) moves over frames `distal` [n, 3] (model frames, limb
+    lengths): the diagonal of its bounding box over the frames where it is present (NaN rows left out), 0.0
+    with none. A limb whose extent is under `Voter.min_extent` is at rest (decision 31)."""
+    window = distal[~np.isnan(distal).any(axis=1)]
+    return float(np.linalg.norm(window.max(axis=0) - window.min(axis=0))) if len(window) else 0.0
+
+
+def at_rest(extent: float, min_extent: float) -> bool:
+    """The rest rule: with `min_extent` > 0, a limb whose distal point's extent is under it neither votes nor
+    rates (`Voter.min_extent`)."""
+    return min_extent > 0.0 and not extent >= min_extent
+
+
 @dataclass(frozen=True, eq=False)
 class Voter:
     """One limb's feature stream and scorer; its votes weigh `weight` times their own weight.
@@ -229,13 +243,11 @@ class Segmenter:
         read: [end - max_len - m, end + m] (all in by now)."""
         m = self.scorer.max_shift
         cap = self._distal.shape[1]
-        window = self._distal[i, np.arange(max(end - self.scorer.max_len - m, 0), end + m + 1) % cap]
-        window = window[~np.isnan(window).any(axis=1)]
-        return float(np.linalg.norm(window.max(axis=0) - window.min(axis=0))) if len(window) else 0.0
+        return distal_extent(self._distal[i, np.arange(max(end - self.scorer.max_len - m, 0), end + m + 1) % cap])
 
     def _vote(self, i: int, voter: Voter, scored) -> None:
         """Add one limb's votes (times its weight) to the histograms and keep its ratings."""
-        if len(scored.starts) and voter.min_extent > 0.0 and not self._extent(i, scored.end) >= voter.min_extent:
+        if len(scored.starts) and voter.min_extent > 0.0 and at_rest(self._extent(i, scored.end), voter.min_extent):
             return  # the limb was at rest over every frame these segments can read: no vote, no Effort
         votes = scored.votes
         if votes:
