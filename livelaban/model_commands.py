@@ -23,17 +23,16 @@ def data_dir(given: str | None) -> Path | None:
     return next((c for c in candidates if c.is_dir()), None)
 
 
-def _real_bases(args: argparse.Namespace):
-    """The real base motions of the arm's other stylisation methods, and the folder they came from."""
+def _real_bases(args: argparse.Namespace) -> tuple[list | None, Path | str | None]:
+    """The real base motions of the arm's other stylisation methods and the folder they came from; none and no
+    folder when not wanted; None and the path looked at when the recordings are missing."""
     from livelaban.train.realdata import real_arms, real_bases
 
     if args.limb == "leg" or args.no_real or (args.quick and not args.data):  # --quick: synthetic unless --data
         return [], None
     folder = data_dir(args.data)
     if folder is None or not folder.is_dir():
-        raise SystemExit(f"livelaban train: no real recordings at {args.data or '../shared/data'} (the shipped "
-                         "model's corpus stylises pieces of them); pass --data DIR, or --no-real to train on "
-                         "synthetic bases only (not the shipped recipe)")
+        return None, args.data or "../shared/data"
     return real_bases(real_arms(folder)), folder
 
 
@@ -59,6 +58,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
               "Add --force to replace it.", file=sys.stderr)
         return 2
     report = Path(args.report) if args.report else out.with_name(f"{out.stem}-report.json")
+    bases, folder = _real_bases(args)
+    if bases is None:
+        print(f"livelaban train: no real recordings at {folder} (the shipped model's corpus stylises pieces of "
+              "them); pass --data DIR, or --no-real to train on synthetic bases only (not the shipped recipe)",
+              file=sys.stderr)
+        return 2
     bar = tqdm(total=1, desc="train", unit="step", file=sys.stderr)
 
     def progress(stage: str, done: int, total: int) -> None:
@@ -66,10 +71,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         bar.set_description(stage)
         bar.update(done - bar.n)
 
-    bases, folder = _real_bases(args)
     result = train(seed=args.seed, quick=args.quick, progress=progress, limb=args.limb, bases=bases)
     bar.close()
-    if folder is not None:  # issue #17 item 3: the new model against the descriptors on the real recordings
+    if isinstance(folder, Path):  # issue #17 item 3: the new model against the descriptors on the real recordings
         from livelaban.effort.model import EffortModel
         from livelaban.train.realdata import descriptor_check, real_arms
 

@@ -70,15 +70,23 @@ def test_selection_finds_the_informative_features_and_a_curve_apex():
 
 @pytest.fixture(scope="module")
 def quick_runs(tmp_path_factory):
+    """Two quick trainings of seed 0: a.onnx, and the default output of a run in the folder itself."""
+    import os
+
     d = tmp_path_factory.mktemp("train")
-    for name in ("a", "b"):
-        assert main(["train", "--quick", "--seed", "0", "-o", str(d / f"{name}.onnx")]) == 0
+    assert main(["train", "--quick", "--seed", "0", "-o", str(d / "a.onnx")]) == 0
+    here = os.getcwd()
+    os.chdir(d)  # the default output is the working directory
+    try:
+        assert main(["train", "--quick", "--seed", "0"]) == 0
+    finally:
+        os.chdir(here)
     return d
 
 
 def test_quick_training_is_deterministic(quick_runs):
     a = EffortModel.load(quick_runs / "a.onnx")
-    b = EffortModel.load(quick_runs / "b.onnx")
+    b = EffortModel.load(quick_runs / "effort-quick.onnx")
     assert a.feature_names == b.feature_names and np.array_equal(a.shifts, b.shifts)
     x = np.random.default_rng(0).normal(size=(20, a.n_variants, len(a.feature_index))).astype(np.float32)
     assert np.abs(a.rate(x) - b.rate(x)).max() <= 1e-5
@@ -114,7 +122,7 @@ def test_training_refuses_an_unknown_mis_cut_factor():
         train(settings=replace(QUICK, miscut_factors=("spce",)))
 
 
-def test_training_never_replaces_the_shipped_model_without_force(tmp_path, monkeypatch, capsys):
+def test_training_never_replaces_the_shipped_model_without_force(quick_runs, capsys):
     import hashlib
     from importlib import resources
 
@@ -123,10 +131,35 @@ def test_training_never_replaces_the_shipped_model_without_force(tmp_path, monke
     assert main(["train", "--quick", "--seed", "0", "-o", str(shipped)]) == 2
     assert "Add --force" in capsys.readouterr().err
     assert hashlib.sha256(shipped.read_bytes()).hexdigest() == before
-    monkeypatch.chdir(tmp_path)  # the default output is the working directory
-    assert main(["train", "--quick", "--seed", "0"]) == 0
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["effort-quick-report.json", "effort-quick.onnx"]
+    # a run without -o wrote ./effort-quick.onnx and its report, not the shipped file
+    assert sorted(p.name for p in quick_runs.iterdir()) == ["a-report.json", "a.onnx", "effort-quick-report.json",
+                                                            "effort-quick.onnx"]
     assert hashlib.sha256(shipped.read_bytes()).hexdigest() == before
+
+
+def test_training_names_missing_real_recordings(tmp_path, capsys):
+    assert main(["train", "--seed", "0", "--data", str(tmp_path / "nowhere"), "-o", str(tmp_path / "m.onnx")]) == 2
+    err = capsys.readouterr().err
+    assert "no real recordings at" in err and "nowhere" in err and "--no-real" in err
+    assert not (tmp_path / "m.onnx").exists()
+
+
+def test_the_report_holds_leave_one_method_out(quick_runs):
+    """Every factor's static net scored on each stylisation method with that method left out of training."""
+    rep = json.loads((quick_runs / "a-report.json").read_text())
+    per_performer = {"emote": 12 * 4 * 3, "warp": 4 * 3 * QUICK.method_slots, "dynamics": 4 * 3 * QUICK.method_slots}
+    assert rep["methods"] == {m: QUICK.n_performers * n for m, n in per_performer.items()}
+    assert rep["real_bases"] == []  # --quick without --data: synthetic bases only
+    lomo = rep["leave_one_method_out"]
+    assert set(lomo) == {"space", "time", "weight", "flow"}
+    for f, rows in lomo.items():
+        assert set(rows) == set(per_performer)
+        for m, row in rows.items():
+            assert 0.0 <= row["balanced_accuracy"] <= 1.0 and -1.0 <= row["spearman"] <= 1.0
+            # trained without method m, on the training performers; scored on the held-out performer's m takes
+            assert row["n_test"] == per_performer[m] and row["n_train"] > 0
+    # Time is the factor every method reaches most alike: far above chance on the method left out
+    assert min(row["spearman"] for row in lomo["time"].values()) > 0.2
 
 
 def test_a_model_says_what_it_is(quick_runs):
