@@ -48,6 +48,7 @@ from livelaban.train.stroke import FPS, MAX_STROKE, MIN_STROKE, PRIMITIVES, _pla
 METHODS = ("emote", "warp", "dynamics")
 NEW_METHODS = METHODS[1:]
 _GRID = 257  # samples of the base over q
+MAX_NEUTRAL_RATIO = 1.5  # a base's wrist path is brought to at most this path / chord before it is stylised
 
 
 def _arc(w: np.ndarray) -> np.ndarray:
@@ -68,6 +69,7 @@ class _Path:
         q = _arc(p[:, 0])
         grid = np.linspace(0.0, 1.0, _GRID)
         self.cfg = np.stack([[np.interp(grid, q, p[:, j, k]) for k in range(3)] for j in range(4)]).transpose(2, 0, 1)
+        _neutral_space(self.cfg)
         if smooth > 0:  # a smoothed path (free): point-reflected ends keep the end points and tangents
             pad = np.pad(self.cfg, ((24, 24), (0, 0), (0, 0)), mode="reflect", reflect_type="odd")
             self.cfg = gaussian_filter1d(pad, smooth, axis=0)[24:-24]
@@ -87,6 +89,29 @@ class _Path:
         out = self.cfg[i] * (1 - f) + self.cfg[i + 1] * f
         out += np.minimum(q, 0.0)[:, None, None] * self.t0 + np.maximum(q - 1.0, 0.0)[:, None, None] * self.t1
         return out
+
+
+def _path_ratio(w: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(w, axis=0), axis=1).sum() / max(np.linalg.norm(w[-1] - w[0]), 1e-9))
+
+
+def _neutral_space(cfg: np.ndarray, ratio: float = MAX_NEUTRAL_RATIO, min_chord: float = 0.25) -> None:
+    """Bring a base's Space toward neutral in place: a wrist path wound more than `ratio` (path / chord) about a
+    chord of at least `min_chord` arm lengths has its deviation from the chord scaled down until it is `ratio`;
+    the elbow follows by half the change. A real piece is often more indirect than any neutral stroke, and
+    labelling its neutral rendering "neutral" would teach Space nothing."""
+    w = cfg[:, 0]
+    chord = w[-1] - w[0]
+    if np.linalg.norm(chord) < min_chord or _path_ratio(w) <= ratio:
+        return
+    on = w[0] + np.linspace(0.0, 1.0, len(w))[:, None] * chord
+    lo, hi = 0.0, 1.0
+    for _ in range(30):  # the ratio grows with the deviation's scale
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _path_ratio(on + mid * (w - on)) < ratio else (lo, mid)
+    change = on + lo * (w - on) - w
+    cfg[:, 0] += change
+    cfg[:, 1] += 0.5 * change
 
 
 def _minjerk(x: np.ndarray) -> np.ndarray:
@@ -208,7 +233,7 @@ def _warp_take(path_pts: np.ndarray, efforts: np.ndarray, performer: Performer, 
     arg = 2 * np.pi * turns * np.clip(q, 0, 1) + ph
     dev += (0.10 * p["ind"] * np.sin(np.pi * np.clip(q, 0, 1)))[:, None] * (
         np.cos(arg)[:, None] * n1 + np.sin(arg)[:, None] * n2)
-    dev += 0.008 * p["bnd"] * _tremor(tau, dur, rng)
+    dev += 0.015 * p["bnd"] * _tremor(tau, dur, rng)
     amp = 1.0 + 0.25 * p["str"] - 0.2 * p["lgt"] - 0.1 * p["bnd"]
     trunk = _trunk(tau, c, p, performer, np.sin(np.pi * np.clip(q, 0, 1)))
     body = _assemble(path, q, qe, dev, amp, trunk, performer)
@@ -225,8 +250,8 @@ def _dynamics_take(path_pts: np.ndarray, efforts: np.ndarray, performer: Perform
     omega = 2 * np.pi * (1.6 + 1.8 * p["sud"] - 0.6 * p["sus"]) * rng.uniform(0.9, 1.1) / max(dur / 1.5, 0.5)
     zeta = 1.0 - 0.5 * p["fre"] + 0.8 * p["bnd"]
     goal = 1.0 + 0.12 * p["str"]  # strong pushes past the goal...
-    f_max = np.inf if p["lgt"] < 0.05 else 2.5 / (rise * rise) / (0.25 + 0.75 * p["lgt"])  # light: limited force
-    dead = 0.03 * p["bnd"]  # bound: stick-slip, the force must exceed a threshold
+    f_max = np.inf if p["lgt"] < 0.05 else 4.0 / (rise * rise) / (0.25 + 0.75 * p["lgt"])  # light: limited force
+    dead = 0.015 * p["bnd"]  # bound: stick-slip, the force must exceed a threshold
     noise = 0.15 * p["bnd"]
     steps = int(round((dur + 1.5) / dt))
     t = np.arange(steps) * dt
@@ -247,7 +272,7 @@ def _dynamics_take(path_pts: np.ndarray, efforts: np.ndarray, performer: Perform
         x[k] = xi
     # the stroke ends when it has settled: within 0.5 % of the goal and slow, or at the longest stroke
     speed = np.abs(np.gradient(x, dt))
-    settled = (np.abs(x - 1.0) < 0.005) & (speed < 0.02 * speed.max())
+    settled = (np.abs(x - 1.0) < max(0.005, 1.5 * dead)) & (speed < 0.02 * speed.max())  # stuck short counts
     after = np.flatnonzero(settled & (t > rise))
     n = int(np.clip(round((t[after[0]] if len(after) else t[-1]) * FPS), MIN_STROKE, MAX_STROKE))
     tau = np.linspace(0.0, 1.0, n * 10 + 1)
@@ -269,7 +294,7 @@ def _dynamics_take(path_pts: np.ndarray, efforts: np.ndarray, performer: Perform
     react = -accel / max(float(np.abs(accel).max()), 1e-9)  # the trunk reacts against the arm's acceleration
     trunk = _trunk(tau, c, p, performer, np.sin(np.pi * np.clip(q, 0, 1)))
     trunk += (0.015 * p["str"] * performer.scale * react)[:, None] * np.array([c[0], 0.0, c[2]])[None]
-    amp = 1.0 + 0.2 * p["str"] - 0.15 * p["lgt"] - 0.08 * p["bnd"]
+    amp = 1.0 + 0.25 * p["str"] - 0.3 * p["lgt"] - 0.08 * p["bnd"]
     body = _assemble(path, q, qe, dev, amp, trunk, performer)
     frames = np.linspace(0.0, 1.0, n + 1)
     return np.stack([[np.interp(frames, tau, body[:, j, k]) for k in range(3)] for j in range(4)]).transpose(2, 0, 1)
