@@ -204,14 +204,14 @@ class ControlListener:
                 continue
             except OSError:
                 return  # closed
-            self.counters["packets"] += 1
             try:
                 messages = [m.message for m in OscPacket(data).messages]
             except ParseError as exc:
                 self._skip("malformed", f"not an OSC packet from {sender[0]}:{sender[1]}: {exc}")
-                continue
+                messages = []
             for message in messages:
                 self._handle(message.address, list(message.params), sender)
+            self.counters["packets"] += 1  # after its commands are queued: a packet counted is one the loop will see
 
     def _handle(self, address: str, args: list, sender: tuple[str, int]) -> None:
         name = address[len(self.prefix) + 1:] if address.startswith(self.prefix + "/") else ""

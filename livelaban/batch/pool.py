@@ -70,16 +70,25 @@ class PoolBackend:
         inflight: dict[Future, Job] = {}
         lost: list[Job] = []
 
-        def fill() -> None:
+        def fill() -> bool:
+            """Submit up to two jobs per worker; False when the pool broke (the job not submitted goes back)."""
             while queue and len(inflight) < 2 * self.workers:
                 job = queue.popleft()
-                inflight[pool.submit(worker_job, job)] = job
+                try:
+                    inflight[pool.submit(worker_job, job)] = job
+                except BrokenProcessPool:  # a worker died since the last wait: this job never ran
+                    queue.appendleft(job)
+                    return False
+            return True
 
         with _one_thread_children():  # a worker is spawned at each of the first submissions
-            fill()
+            broken = not fill()
         try:
             while queue or inflight:
-                fill()
+                if broken or not fill():
+                    lost += inflight.values()
+                    # nothing in flight: the next job counts an attempt, so a pool that breaks at once ends
+                    return lost or [queue.popleft()]
                 done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                 for fut in done:
                     job = inflight.pop(fut)
