@@ -28,8 +28,8 @@ def _real_bases(args: argparse.Namespace) -> tuple[list | None, Path | str | Non
     folder when not wanted; None and the path looked at when the recordings are missing."""
     from livelaban.train.realdata import real_arms, real_bases
 
-    if args.limb == "leg" or args.no_real or (args.quick and not args.data):  # --quick: synthetic unless --data
-        return [], None
+    if args.limb == "leg" or args.methods == ("emote",) or args.no_real or (args.quick and not args.data):
+        return [], None  # no other method to stylise with, or synthetic bases only (--quick: unless --data)
     folder = data_dir(args.data)
     if folder is None or not folder.is_dir():
         return None, args.data or "../shared/data"
@@ -38,6 +38,15 @@ def _real_bases(args: argparse.Namespace) -> tuple[list | None, Path | str | Non
 
 def _cmd_train(args: argparse.Namespace) -> int:
     import json
+
+    from livelaban.train.stylise import METHODS
+
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    if not methods or len(set(methods)) != len(methods) or not set(methods) <= set(METHODS):
+        print(f"livelaban train: --methods takes a comma-separated list of {', '.join(METHODS)}, got "
+              f"{args.methods!r}", file=sys.stderr)
+        return 2
+    args.methods = tuple(m for m in METHODS if m in methods)
 
     import livelaban
     from livelaban.train.extras import require
@@ -71,7 +80,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
         bar.set_description(stage)
         bar.update(done - bar.n)
 
-    result = train(seed=args.seed, quick=args.quick, progress=progress, limb=args.limb, bases=bases)
+    from dataclasses import replace
+
+    from livelaban.train.settings import FULL, QUICK
+
+    settings = replace(QUICK if args.quick else FULL, methods=args.methods)
+    result = train(seed=args.seed, quick=args.quick, progress=progress, limb=args.limb, bases=bases,
+                   settings=settings)
     bar.close()
     if isinstance(folder, Path):  # issue #17 item 3: the new model against the descriptors on the real recordings
         from livelaban.effort.model import EffortModel

@@ -74,11 +74,12 @@ def quick_runs(tmp_path_factory):
     import os
 
     d = tmp_path_factory.mktemp("train")
-    assert main(["train", "--quick", "--seed", "0", "-o", str(d / "a.onnx")]) == 0
+    methods = ["--methods", "emote,warp,dynamics"]
+    assert main(["train", "--quick", "--seed", "0", *methods, "-o", str(d / "a.onnx")]) == 0
     here = os.getcwd()
     os.chdir(d)  # the default output is the working directory
     try:
-        assert main(["train", "--quick", "--seed", "0"]) == 0
+        assert main(["train", "--quick", "--seed", "0", *methods]) == 0
     finally:
         os.chdir(here)
     return d
@@ -138,10 +139,14 @@ def test_training_never_replaces_the_shipped_model_without_force(quick_runs, cap
     assert hashlib.sha256(shipped.read_bytes()).hexdigest() == before
 
 
-def test_training_names_missing_real_recordings(tmp_path, capsys):
-    assert main(["train", "--seed", "0", "--data", str(tmp_path / "nowhere"), "-o", str(tmp_path / "m.onnx")]) == 2
+def test_training_names_missing_real_recordings_and_unknown_methods(tmp_path, capsys):
+    out = str(tmp_path / "m.onnx")
+    assert main(["train", "--seed", "0", "--methods", "emote,warp", "--data", str(tmp_path / "nowhere"), "-o", out]) == 2
     err = capsys.readouterr().err
     assert "no real recordings at" in err and "nowhere" in err and "--no-real" in err
+    for bad in ("emote,laban", "", "warp,warp"):
+        assert main(["train", "--seed", "0", "--methods", bad, "-o", out]) == 2
+        assert "--methods takes a comma-separated list of emote, warp, dynamics" in capsys.readouterr().err
     assert not (tmp_path / "m.onnx").exists()
 
 
@@ -149,6 +154,7 @@ def test_the_report_holds_leave_one_method_out(quick_runs):
     """Every factor's static net scored on each stylisation method with that method left out of training."""
     rep = json.loads((quick_runs / "a-report.json").read_text())
     per_performer = {"emote": 12 * 4 * 3, "warp": 4 * 3 * QUICK.method_slots, "dynamics": 4 * 3 * QUICK.method_slots}
+    assert QUICK.methods == ("emote",)  # the shipped recipe; these runs asked for all three
     assert rep["methods"] == {m: QUICK.n_performers * n for m, n in per_performer.items()}
     assert rep["real_bases"] == []  # --quick without --data: synthetic bases only
     lomo = rep["leave_one_method_out"]

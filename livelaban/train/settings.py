@@ -37,11 +37,14 @@ class TrainSettings:
     session_s: float = 75.0  # length of each of those sessions
     l2: float = 1e-3
     saliency_l2: float = 1e-2
-    methods: tuple[str, ...] = ("emote", "warp", "dynamics")  # stylisation methods of the arm corpus (train/stylise.py)
+    # stylisation methods of the arm corpus (train/stylise.py): the shipped model is EMOTE's alone; ALL_METHODS
+    # is issue #17's candidate (docs/model.md, "Effort on motion we did not make"; decision 35)
+    methods: tuple[str, ...] = ("emote",)
     method_slots: int = 8  # takes per performer, factor and level of each method other than EMOTE
     real_fraction: float = 0.5  # the share of those takes whose base is a piece of a real recording (when given)
 
 
+ALL_METHODS = ("emote", "warp", "dynamics")
 FULL = TrainSettings()
 QUICK = TrainSettings(
     n_performers=3,
