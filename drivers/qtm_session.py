@@ -212,7 +212,8 @@ class QtmSession:
                 self.counters["mismatched"] += 1
                 self.need_parameters = True
                 return []
-            out = pos * np.float32(MM_TO_M)
+            with np.errstate(invalid="ignore"):  # a signalling NaN (a flipped bit) becomes a quiet one, set below
+                out = pos * np.float32(MM_TO_M)
         else:
             out = self._rows_by_id(markers)
         out[np.isnan(out).any(axis=1)] = np.nan
