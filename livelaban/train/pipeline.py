@@ -329,8 +329,7 @@ def _lomo(s: TrainSettings, f: str, c: _Corpus, x_sel: np.ndarray, rep: FactorRe
     """Leave-one-method-out (issue #17): per method m, factor f's static net (the full model's selected
     features, hidden size and weight decay; its standardisation and PCA refitted) trained on the training
     performers' takes of every other method and scored on the held-out performers' takes of m: balanced
-    accuracy, and Spearman rho of (P(condensing) - P(indulging)) against the level. "all" is the full model's
-    static net on the held-out performers' takes of m (the in-method number, for comparison)."""
+    accuracy, and Spearman rho of (P(condensing) - P(indulging)) against the level."""
     y = c.labels[f]
     out: dict = {}
     for m in sorted(set(c.methods.tolist()), key=list(s.methods).index):
