@@ -21,6 +21,7 @@ the paper's pickers, which stay as they are), over the grid `CAUSAL_GRID`; the p
 values are printed beside them (final and provisional), the yardstick for the default.
 
     python bench/tune_segmenter.py [--model PATH] [--seeds 1 2 3 4] [--cache DIR] [--only paper|causal]
+                                   [--confidence C]   # the fast pickers' vote confidence (default: config.yaml's)
 """
 
 from __future__ import annotations
@@ -214,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", default="", help="folder for the ratings of each session (keyed by the model file)")
     ap.add_argument("--top", type=int, default=5, help="settings listed per picker")
     ap.add_argument("--only", choices=["paper", "causal"], help="tune only the paper's pickers or only the fast ones")
+    ap.add_argument("--confidence", type=float, help="the fast pickers' scorer.confidence (default: config.yaml's)")
     args = ap.parse_args(argv)
 
     from livelaban.config import Config, replace_in
@@ -225,6 +227,8 @@ def main(argv: list[str] | None = None) -> int:
     if 0 in args.seeds:
         ap.error("seed 0 is the demo session, kept for evaluation: tune on other seeds")
     cfg = replace_in(Config(), "model.path", args.model)
+    if args.confidence is not None:
+        cfg = replace_in(cfg, "scorer.confidence", args.confidence)
     model = load_model(cfg)
     print(f"model: {model!r}")
     sessions = []
