@@ -127,3 +127,25 @@ def test_quick_distillation_is_deterministic_per_seed(tmp_path, capsys):
     assert report["agreement"]["held_out"][0]["n"] > 10_000  # the student ran through the scorer
     shipped = ROOT / "livelaban" / "models" / "effort-distilled.onnx"
     assert main(["distill", "--quick", "--out", str(shipped)]) == 2  # a toy never replaces the shipped file
+
+
+SERVE = ROOT.parent / "shared" / "data" / "c3d" / "ktk_kinematics_tennis_serve.c3d"
+
+
+def test_distilled_mode_has_a_leg_model_and_every_limb_votes():
+    """`model.mode: distilled` with the default limbs loads the shipped leg student beside the arm's, and a
+    whole-body file is segmented with all four limbs voting."""
+    models = load_model(DISTILLED, limb="leg"), load_model(DISTILLED)
+    leg, arm = models
+    assert leg.mode == arm.mode == "distilled" and leg.meta["limb"] == "leg" and leg.shifts.tolist() == [[0, 0]]
+    assert leg.source.endswith("effort-leg-distilled.onnx (shipped)")
+    report = json.loads((ROOT / "livelaban" / "models" / "effort-leg-distilled-report.json").read_text())
+    assert report["limb"] == "leg" and report["teacher"]["n_variants"] == 121
+    for held in report["agreement"]["held_out"]:  # the student against the leg ensemble on unseen sessions
+        assert held["vote_agreement"] >= 0.8 and held["n"] > 60_000
+    if not SERVE.exists():
+        pytest.skip(f"the shared recordings are not at {SERVE.parent}")
+    pipe, events = run_offline(f"replay:{SERVE}?speed=0", DISTILLED, {"arm": arm, "leg": leg})
+    (chain,) = pipe.chains.values()
+    assert [v.name for v in chain.segmenter.voters] == ["right_arm", "left_arm", "right_leg", "left_leg"]
+    assert sum(isinstance(e, Boundary) and e.status == "final" for e in events) >= 3
