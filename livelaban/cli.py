@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from livelaban import __version__
 from livelaban.config import ResampleConfig  # the one source of the defaults
+from livelaban.effort_command import EFFORT_ALIASES, _cmd_effort
 from livelaban.errors import LivelabanError
 from livelaban.model_commands import _cmd_distill, _cmd_train
 from livelaban.record_command import _cmd_record, _cpu_latency
@@ -29,16 +29,10 @@ def _cmd_drivers(args: argparse.Namespace) -> int:
 
 
 def _settings(args: argparse.Namespace):
-    """The config named by --config, else ./config.yaml if present, else the defaults."""
+    """The config named by --config, else ./config.yaml if present, else the defaults (`command_config`)."""
+    from livelaban.config import command_config
 
-    from livelaban.config import Config, load_config
-
-    path = getattr(args, "config", None)
-    if path:
-        return load_config(path), Path(path).resolve().parent
-    if Path("config.yaml").is_file():
-        return load_config("config.yaml"), Path.cwd()
-    return Config(), None
+    return command_config(getattr(args, "config", None))
 
 
 def _segment_run(args: argparse.Namespace, *, keep_trace: bool = False):
@@ -306,64 +300,6 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_effort(args: argparse.Namespace) -> int:
-    import csv
-    import json
-
-    from livelaban.capture.limbs import map_limbs, split_limb
-    from livelaban.drivers.formats import read_recording
-    from livelaban.effort.span import CLASSES, CandidateRatings, LimbCandidates, span_frames
-    from livelaban.output.events import FACTORS
-    from livelaban.wiring import load_model, model_points
-
-    cfg, _ = _settings(args)
-    rec = read_recording(args.file)
-    limb = _EFFORT_ALIASES.get(args.limb, args.limb)
-    mk, sc = cfg.markers, cfg.scorer
-    absent: dict[str, str] = {}
-    if limb == "all":  # the limbs markers.limbs asks for that the file has, each rated by its kind's model
-        maps, missing = map_limbs(rec.marker_names, limbs=mk.limbs, preset=mk.preset, side=mk.side,
-                                  overrides=mk.map or None)
-        absent = {name: "not in the file: no marker preset fits it (markers.preset, markers.map)"
-                  for name in missing}
-        names = [m.limb for m in maps]
-        models = {kind: load_model(cfg, limb=kind) for kind in dict.fromkeys(split_limb(n)[1] for n in names)}
-        points = {n: model_points(rec, cfg, side=split_limb(n)[0], kind=split_limb(n)[1]) for n in names}
-        rate_hz = models[split_limb(names[0])[1]].rate_hz
-        start, end = span_frames(len(points[names[0]]), rate_hz, args.start_s, args.end_s)
-        cands: CandidateRatings | LimbCandidates = LimbCandidates.of(
-            points, models, min_extent=sc.min_extent, min_len=sc.min_len, max_len=sc.max_len, start=start, end=end)
-    else:
-        side, kind = split_limb(limb)
-        model = load_model(cfg, limb=kind)
-        one = model_points(rec, cfg, side=side, kind=kind)
-        start, end = span_frames(len(one), model.rate_hz, args.start_s, args.end_s)
-        cands = CandidateRatings.of(one, model, min_len=sc.min_len, max_len=sc.max_len, start=start, end=end)
-    if args.window_s is None:
-        spans = [(start, end)]
-    else:
-        spans = cands.windows(start, end, int(round(args.window_s * cands.rate_hz)))
-    rows = [cands.span(a, b).as_dict() for a, b in spans]
-    for r in rows if absent else ():
-        r["limbs_left_out"].update(absent)
-    if args.format == "json":
-        print(json.dumps(rows[0] if args.window_s is None else rows, indent=1))
-        return 0
-    head = ["start_s", "end_s", "limb", "valid_fraction", "n_segments", *FACTORS]
-    head += [f"{f}_{c}" for f in FACTORS for c in CLASSES]
-    out = csv.writer(sys.stdout, lineterminator="\n")
-    out.writerow(head)
-    for r in rows:  # with --limb all: the performer's row ("all"), then each rating limb's
-        for name, v in [(limb, r), *r.get("limbs", {}).items()]:
-            out.writerow([f"{r['start_s']:.3f}", f"{r['end_s']:.3f}", name, f"{v['valid_fraction']:.4f}",
-                          v["n_segments"], *(f"{v['effort'][f]:.6f}" for f in FACTORS),
-                          *(f"{v['ratings'][f][c]:.6f}" for f in FACTORS for c in CLASSES)])
-    return 0
-
-
-_EFFORT_ALIASES = {"right": "right_arm", "left": "left_arm"}  # `--limb right|left`, before legs were rated
-
-
 def _live_options(p: argparse.ArgumentParser, *, monitor_default: str | None = None) -> None:
     p.add_argument("--monitor", metavar="[HOST:]PORT",
                    help="serve the monitor page on HOST (default 127.0.0.1) and PORT (0: any free one)"
@@ -440,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="a recording (c3d, trc, bvh, ...)")
     p.add_argument("--start-s", type=float, help="span start, seconds from the first frame (default: 0)")
     p.add_argument("--end-s", type=float, help="span end, seconds (default: the last frame)")
-    p.add_argument("--limb", choices=["all", "right_arm", "left_arm", "right_leg", "left_leg", *_EFFORT_ALIASES],
+    p.add_argument("--limb", choices=["all", "right_arm", "left_arm", "right_leg", "left_leg", *EFFORT_ALIASES],
                    default="all", help="all (default): the performer's Effort, the mean over the limbs of "
                    "markers.limbs that the file has and that rate the span, and each limb's; or one limb "
                    "(right, left: the arms)")

@@ -230,6 +230,16 @@ def config_from_dict(data: dict | None) -> Config:
     return _build(Config, data, "")
 
 
+def command_config(path: str | Path | None) -> tuple[Config, Path | None]:
+    """What a command runs with: the config file `path` (--config), else ./config.yaml if present, else the
+    defaults; with the folder relative paths in it are read from (None for the defaults)."""
+    if path:
+        return load_config(path), Path(path).resolve().parent
+    if Path("config.yaml").is_file():
+        return load_config("config.yaml"), Path.cwd()
+    return Config(), None
+
+
 def load_config(path: str | Path) -> Config:
     """Read a YAML file into a `Config`; unknown keys and wrong types raise `ConfigError`."""
     import yaml
