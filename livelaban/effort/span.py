@@ -339,17 +339,15 @@ class LimbCandidates:
         extents: dict[str, float] = {}
         for limb, cands in self.limbs.items():
             extents[limb] = extent = distal_extent(self.distal[limb][start : end + 1])
-            try:
-                one = cands.span(start, end)
-            except SpanError as exc:
-                left_out[limb] = str(exc)
-                continue
-            if at_rest(extent, self.min_extent):
+            if at_rest(extent, self.min_extent):  # not rated at all: the rest rule comes first
                 point = KIND_POINTS[split_limb(limb)[1]][0]
                 left_out[limb] = (f"at rest: its {point} spans {extent:.3f} limb lengths over the span, under "
                                   f"min_extent {self.min_extent:g}")
-            else:
-                rated[limb] = one
+                continue
+            try:
+                rated[limb] = cands.span(start, end)
+            except SpanError as exc:
+                left_out[limb] = str(exc)
         if not rated:
             why = "; ".join(f"{limb}: {reason}" for limb, reason in left_out.items())
             raise SpanError(f"no limb rates the span [{start / self.rate_hz:.3f}, {end / self.rate_hz:.3f}] s "

@@ -143,6 +143,19 @@ def _chord_frame(w0: np.ndarray, w1: np.ndarray, rng: np.random.Generator) -> tu
     return c, n1, np.cross(c, n1)
 
 
+def _off_chord(path: _Path, q: np.ndarray, rng: np.random.Generator):
+    """The wrist at progress q, the point of its chord at q, and the chord's frame (`_chord_frame`)."""
+    w0, w1 = path.cfg[0, 0], path.cfg[-1, 0]
+    frame = _chord_frame(w0, w1, rng)
+    return path.at(q)[:, 0], w0 + np.clip(q, -0.2, 1.2)[:, None] * (w1 - w0), frame
+
+
+def _frames(body: np.ndarray, tau: np.ndarray, n: int) -> np.ndarray:
+    """The stroke [n + 1, 4, 3] at its n + 1 model frames, from `body` sampled at normalised times `tau`."""
+    frames = np.linspace(0.0, 1.0, n + 1)
+    return np.stack([[np.interp(frames, tau, body[:, j, k]) for k in range(3)] for j in range(4)]).transpose(2, 0, 1)
+
+
 def _smooth_noise(n: int, rng: np.random.Generator, sigma: float) -> np.ndarray:
     """[n, 3] smooth random field, unit standard deviation, correlation length `sigma` samples."""
     x = gaussian_filter1d(rng.normal(size=(n + 6 * int(sigma) + 2, 3)), sigma, axis=0)[3 * int(sigma) + 1:][:n]
@@ -223,10 +236,7 @@ def _warp_take(path_pts: np.ndarray, efforts: np.ndarray, performer: Performer, 
     lead = 0.08 * p["fre"] - 0.05 * p["bnd"]  # free: the elbow leads; bound: the proximal joint held back
     qe = np.interp(np.clip(tau + lead * np.sin(np.pi * tau), 0, 1), tau, q)
     # Space: pull toward the chord (direct) or wind about it (indirect)
-    w = path.at(q)[:, 0]
-    w0, w1 = path.cfg[0, 0], path.cfg[-1, 0]
-    c, n1, n2 = _chord_frame(w0, w1, rng)
-    on_chord = w0 + np.clip(q, -0.2, 1.2)[:, None] * (w1 - w0)
+    w, on_chord, (c, n1, n2) = _off_chord(path, q, rng)
     dev = -0.8 * p["dir"] * (w - on_chord)
     turns = rng.uniform(1.0, 2.0)
     ph = rng.uniform(0, 2 * np.pi)
@@ -237,8 +247,7 @@ def _warp_take(path_pts: np.ndarray, efforts: np.ndarray, performer: Performer, 
     amp = 1.0 + 0.25 * p["str"] - 0.2 * p["lgt"] - 0.1 * p["bnd"]
     trunk = _trunk(tau, c, p, performer, np.sin(np.pi * np.clip(q, 0, 1)))
     body = _assemble(path, q, qe, dev, amp, trunk, performer)
-    frames = np.linspace(0.0, 1.0, n + 1)
-    return np.stack([[np.interp(frames, tau, body[:, j, k]) for k in range(3)] for j in range(4)]).transpose(2, 0, 1)
+    return _frames(body, tau, n)
 
 
 def _dynamics_take(path_pts: np.ndarray, efforts: np.ndarray, performer: Performer, rng: np.random.Generator):
@@ -279,10 +288,7 @@ def _dynamics_take(path_pts: np.ndarray, efforts: np.ndarray, performer: Perform
     q = np.interp(tau * n / FPS, t, x)
     q = q + (1.0 - q[-1]) * _minjerk((tau - 0.7) / 0.3)  # land exactly on the goal
     # Space: the wrist's deviation from its chord is a damped system: stiff (direct) or driven (indirect)
-    w = path.at(q)[:, 0]
-    w0, w1 = path.cfg[0, 0], path.cfg[-1, 0]
-    c, n1, n2 = _chord_frame(w0, w1, rng)
-    on_chord = w0 + np.clip(q, -0.2, 1.2)[:, None] * (w1 - w0)
+    w, on_chord, (c, n1, n2) = _off_chord(path, q, rng)
     drive = _smooth_noise(len(tau), rng, 60.0)
     drive -= drive @ c[:, None] * c[None]  # perpendicular to the chord
     env = np.sin(np.pi * np.clip(q, 0, 1))[:, None]
@@ -296,8 +302,7 @@ def _dynamics_take(path_pts: np.ndarray, efforts: np.ndarray, performer: Perform
     trunk += (0.015 * p["str"] * performer.scale * react)[:, None] * np.array([c[0], 0.0, c[2]])[None]
     amp = 1.0 + 0.25 * p["str"] - 0.3 * p["lgt"] - 0.08 * p["bnd"]
     body = _assemble(path, q, qe, dev, amp, trunk, performer)
-    frames = np.linspace(0.0, 1.0, n + 1)
-    return np.stack([[np.interp(frames, tau, body[:, j, k]) for k in range(3)] for j in range(4)]).transpose(2, 0, 1)
+    return _frames(body, tau, n)
 
 
 _STYLES = {"warp": _warp_take, "dynamics": _dynamics_take}
