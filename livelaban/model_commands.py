@@ -38,7 +38,12 @@ def _real_bases(args: argparse.Namespace) -> tuple[list | None, Path | str | Non
 
 def _cmd_train(args: argparse.Namespace) -> int:
     import json
+    from dataclasses import replace
 
+    import livelaban
+    from livelaban.train.extras import require
+    from livelaban.train.pipeline import train
+    from livelaban.train.settings import FULL, QUICK
     from livelaban.train.stylise import METHODS
 
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
@@ -47,11 +52,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
               f"{args.methods!r}", file=sys.stderr)
         return 2
     args.methods = tuple(m for m in METHODS if m in methods)
-
-    import livelaban
-    from livelaban.train.extras import require
-    from livelaban.train.pipeline import train
-
     tqdm = require("tqdm").tqdm
     shipped = (Path(livelaban.__file__).parent / "models" / "effort.onnx").resolve()
     if args.limb == "leg":  # the leg model ships beside the arm's: livelaban/models/effort-leg.onnx
@@ -69,9 +69,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     report = Path(args.report) if args.report else out.with_name(f"{out.stem}-report.json")
     bases, folder = _real_bases(args)
     if bases is None:
-        print(f"livelaban train: no real recordings at {folder} (the shipped model's corpus stylises pieces of "
-              "them); pass --data DIR, or --no-real to train on synthetic bases only (not the shipped recipe)",
-              file=sys.stderr)
+        print(f"livelaban train: no real recordings at {folder} (warp and dynamics stylise pieces of them); pass "
+              "--data DIR, or --no-real to stylise synthetic bases only", file=sys.stderr)
         return 2
     bar = tqdm(total=1, desc="train", unit="step", file=sys.stderr)
 
@@ -79,10 +78,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
         bar.total = total
         bar.set_description(stage)
         bar.update(done - bar.n)
-
-    from dataclasses import replace
-
-    from livelaban.train.settings import FULL, QUICK
 
     settings = replace(QUICK if args.quick else FULL, methods=args.methods)
     result = train(seed=args.seed, quick=args.quick, progress=progress, limb=args.limb, bases=bases,
