@@ -122,7 +122,7 @@ def test_the_descriptor_check_rates_real_segments(check):
     for r in check["pooled"].values():
         assert r["n"] == check["n_segments"] and np.isfinite(r["rho"]) and -1 <= r["rho"] <= 1
     # the shipped model on these 37 pieces: Space +0.70, Time +0.34 (Weight +0.16, Flow +0.19): it ranks them
-    # the descriptors' way for the two factors issue #17 measured it best on
+    # as the descriptors do for Space and Time, its two strongest here
     assert check["pooled"]["space"]["rho"] > 0.5 and check["pooled"]["time"]["rho"] > 0.2
     assert list(check["per_recording"]) == [TENNIS]  # the box lift has fewer than 8 segments
     tennis = check["per_recording"][TENNIS]
