@@ -52,6 +52,12 @@ model:
   # (livelaban/models/effort-distilled.onnx, `livelaban distill`): several times cheaper per frame, so that
   # four limbs fit the live budget, and 5 frames less lag; scorer.max_shift is then the model's, 0.
   mode: ensemble
+  # What rates the arms' Effort (Segment events, livelaban effort): separate: the rating model (rating_path;
+  # empty: livelaban/models/effort-rating.onnx, trained on three stylisation methods and real base motions,
+  # distilled), which rates motion made by others better than the vote model; the votes, and so the boundaries,
+  # stay the vote model's (docs/decisions.md 37). votes: the vote model rates too (the paper).
+  rating: separate
+  rating_path: ""
 
 scorer:
   # Candidate segment lengths in model frames (paper: 2/3 s to 3 1/3 s at 30 Hz).

@@ -47,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--method", help="peaks.method of the chain (default: config.yaml's)")
     ap.add_argument("--mode", choices=["ensemble", "distilled"], default="ensemble",
                     help="model.mode: the shipped ensemble or the shipped distilled model (--model overrides the file)")
+    ap.add_argument("--rating", choices=["separate", "votes"], default="separate",
+                    help="model.rating: the arms' Effort from the rating model (default, the shipped config) or "
+                         "from the vote model (decision 37)")
     ap.add_argument("--limbs", default="right_arm",
                     help="markers.limbs of the chain, comma-separated, or 'all' (the four; the file must name them, "
                          "e.g. ../shared/data/cmu86/86_01.amc)")
@@ -69,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
 
     cfg = replace_in(replace_in(Config(), "model.mode", args.mode), "model.path", args.model)
     cfg = replace_in(cfg, "model.threads", args.threads)
+    cfg = replace_in(cfg, "model.rating", args.rating)
     cfg = replace_in(cfg, "markers.limbs", list(LIMBS) if args.limbs == "all" else args.limbs.split(","))
     if args.method:
         cfg = replace_in(cfg, "peaks.method", args.method)
@@ -83,7 +87,9 @@ def main(argv: list[str] | None = None) -> int:
 
     # 1. The whole chain, frame by frame, timed per model frame (the 30 Hz deadline).
     chain = chain_factory(cfg, models)(info)
-    print(f"chain: {len(chain.segmenter.voters)} voting limbs ({', '.join(chain.limbs.names)})")
+    raters = sum(v.rater is not None for v in chain.segmenter.voters)
+    print(f"chain: {len(chain.segmenter.voters)} voting limbs ({', '.join(chain.limbs.names)}), {raters} with the "
+          f"rating model (model.rating: {args.rating})")
     per_model: list[float] = []
     t_all = time.perf_counter()
     for f in frames:

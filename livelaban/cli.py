@@ -424,6 +424,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="the .onnx to write (default: ./effort-distilled.onnx; the shipped one: "
                    "livelaban/models/effort-distilled.onnx); its report JSON goes beside it")
     p.add_argument("--quick", action="store_true", help="a small run (one short session, small nets), for tests")
+    p.add_argument("--methods", metavar="LIST", help="the stylisation methods whose takes it is distilled on, of "
+                   "emote, warp, dynamics (default: the teacher's metadata `methods`, else emote)")
+    p.add_argument("--data", metavar="DIR", help="the real recordings warp and dynamics stylise (as in train)")
+    p.add_argument("--no-real", action="store_true", help="stylise synthetic base motions only")
     p.set_defaults(func=_cmd_distill)
     return parser
 

@@ -69,10 +69,16 @@ class ModelConfig:
     # net per factor on the unshifted segment (effort-distilled.onnx; the scorer's max_shift is then the
     # model's, 0, and scorer.max_shift is not used: docs/decisions.md 33)
     mode: Literal["ensemble", "distilled"] = "ensemble"
+    # separate: the arms' Segment Effort (and `livelaban effort`) come from the rating model (rating_path, else
+    # livelaban/models/effort-rating.onnx; docs/decisions.md 37); votes: from the vote model (the paper)
+    rating: Literal["separate", "votes"] = "separate"
+    rating_path: str = ""
 
     def __post_init__(self) -> None:
         if self.mode not in ("ensemble", "distilled"):  # the YAML loader checks it too; this guards Python callers
             raise ConfigError(f"model.mode: expected 'ensemble' or 'distilled', got {self.mode!r}")
+        if self.rating not in ("separate", "votes"):
+            raise ConfigError(f"model.rating: expected 'separate' or 'votes', got {self.rating!r}")
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ def _cmd_effort(args: argparse.Namespace) -> int:
     from livelaban.drivers.formats import read_recording
     from livelaban.effort.span import CLASSES, CandidateRatings, LimbCandidates, span_frames
     from livelaban.output.events import FACTORS
-    from livelaban.wiring import load_model, model_points
+    from livelaban.wiring import load_model, model_points, rating_kind
 
     cfg, _ = command_config(args.config)
     rec = read_recording(args.file)
@@ -32,7 +32,8 @@ def _cmd_effort(args: argparse.Namespace) -> int:
         absent = {name: "not in the file: no marker preset fits it (markers.preset, markers.map)"
                   for name in missing}
         names = [m.limb for m in maps]
-        models = {kind: load_model(cfg, limb=kind) for kind in dict.fromkeys(split_limb(n)[1] for n in names)}
+        models = {kind: load_model(cfg, limb=rating_kind(cfg, kind))
+                  for kind in dict.fromkeys(split_limb(n)[1] for n in names)}
         points = {n: model_points(rec, cfg, side=split_limb(n)[0], kind=split_limb(n)[1]) for n in names}
         rate_hz = models[split_limb(names[0])[1]].rate_hz
         start, end = span_frames(len(points[names[0]]), rate_hz, args.start_s, args.end_s)
@@ -40,7 +41,7 @@ def _cmd_effort(args: argparse.Namespace) -> int:
             points, models, min_extent=sc.min_extent, min_len=sc.min_len, max_len=sc.max_len, start=start, end=end)
     else:
         side, kind = split_limb(limb)
-        model = load_model(cfg, limb=kind)
+        model = load_model(cfg, limb=rating_kind(cfg, kind))
         one = model_points(rec, cfg, side=side, kind=kind)
         start, end = span_frames(len(one), model.rate_hz, args.start_s, args.end_s)
         cands = CandidateRatings.of(one, model, min_len=sc.min_len, max_len=sc.max_len, start=start, end=end)

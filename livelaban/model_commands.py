@@ -36,6 +36,18 @@ def _real_bases(args: argparse.Namespace) -> tuple[list | None, Path | str | Non
     return real_bases(real_arms(folder)), folder
 
 
+def _methods(command: str, text: str) -> tuple[str, ...] | None:
+    """`--methods LIST` in the order of `stylise.METHODS`; None (said on stderr) when it is not such a list."""
+    from livelaban.train.stylise import METHODS
+
+    methods = tuple(m.strip() for m in text.split(",") if m.strip())
+    if not methods or len(set(methods)) != len(methods) or not set(methods) <= set(METHODS):
+        print(f"livelaban {command}: --methods takes a comma-separated list of {', '.join(METHODS)}, got "
+              f"{text!r}", file=sys.stderr)
+        return None
+    return tuple(m for m in METHODS if m in methods)
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     import json
     from dataclasses import replace
@@ -44,14 +56,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from livelaban.train.extras import require
     from livelaban.train.pipeline import train
     from livelaban.train.settings import FULL, QUICK
-    from livelaban.train.stylise import METHODS
 
-    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
-    if not methods or len(set(methods)) != len(methods) or not set(methods) <= set(METHODS):
-        print(f"livelaban train: --methods takes a comma-separated list of {', '.join(METHODS)}, got "
-              f"{args.methods!r}", file=sys.stderr)
+    args.methods = _methods("train", args.methods)
+    if args.methods is None:
         return 2
-    args.methods = tuple(m for m in METHODS if m in methods)
     tqdm = require("tqdm").tqdm
     shipped = (Path(livelaban.__file__).parent / "models" / "effort.onnx").resolve()
     if args.limb == "leg":  # the leg model ships beside the arm's: livelaban/models/effort-leg.onnx
@@ -116,7 +124,18 @@ def _cmd_distill(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     data, source = EffortModel.read_bytes(args.model or None)
-    result = distill(EffortModel(data, source=source), data, seed=args.seed, settings=QUICK if args.quick else FULL,
+    teacher = EffortModel(data, source=source)
+    args.methods = _methods("distill", args.methods or ",".join(teacher.meta.get("methods", ["emote"])))
+    if args.methods is None:
+        return 2
+    args.limb = teacher.meta.get("limb", "arm")
+    bases, folder = _real_bases(args)
+    if bases is None:
+        print(f"livelaban distill: no real recordings at {folder} (the takes of warp and dynamics stylise pieces "
+              "of them); pass --data DIR, or --no-real for synthetic bases only", file=sys.stderr)
+        return 2
+    result = distill(teacher, data, seed=args.seed, settings=QUICK if args.quick else FULL, methods=args.methods,
+                     bases=bases or (),
                      progress=lambda stage, done, total: print(f"livelaban distill: {stage}", file=sys.stderr))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(result.model)

@@ -23,18 +23,21 @@ def load_model(cfg: Config, data: bytes | None = None, *, source: str = "<bytes>
     from livelaban.effort.model import EffortModel
 
     if data is None:
-        path = cfg.model.leg_path if limb == "leg" else cfg.model.path
-        model = EffortModel.load(path or None, threads=cfg.model.threads, mode=cfg.model.mode, limb=limb)
+        model = EffortModel.load(model_path(cfg, limb) or None, threads=cfg.model.threads, mode=cfg.model.mode,
+                                 limb=limb)
     else:
         model = EffortModel(data, threads=cfg.model.threads, source=source)
-    if model.limb != limb:
-        key = "model.leg_path" if limb == "leg" else "model.path"
-        raise ConfigError(f"{key}: the model {model.source} was trained for {model.limb}s, not {limb}s")
+    kind = "arm" if limb == "rating" else limb  # the rating model rates arms
+    if model.limb != kind:
+        key = {"leg": "model.leg_path", "rating": "model.rating_path"}.get(limb, "model.path")
+        raise ConfigError(f"{key}: the model {model.source} was trained for {model.limb}s, not {kind}s")
     if abs(model.rate_hz - cfg.resample.rate_hz) > 1e-9:
         raise ConfigError(
             f"resample.rate_hz: {cfg.resample.rate_hz:g} Hz, but the model {model.source} was trained at "
             f"{model.rate_hz:g} Hz"
         )
+    if limb == "rating":  # its boundary variants are checked against the vote model's (segment.rater.Rater.of)
+        return model
     if model.mode != cfg.model.mode:
         hint = "livelaban distill --model PATH makes one" if cfg.model.mode == "distilled" else "set model.mode: distilled"
         raise ConfigError(
@@ -54,12 +57,25 @@ def load_model(cfg: Config, data: bytes | None = None, *, source: str = "<bytes>
     return model
 
 
+def model_path(cfg: Config, kind: str) -> str:
+    """The model file the settings name for a kind ("arm", "leg", "rating"); "" for the shipped one."""
+    return {"leg": cfg.model.leg_path, "rating": cfg.model.rating_path}.get(kind, cfg.model.path)
+
+
+def rating_kind(cfg: Config, kind: str) -> str:
+    """The model that rates a limb kind's Effort: "rating" for arms when model.rating is separate, else the
+    kind's own (its vote model)."""
+    return "rating" if kind == "arm" and cfg.model.rating == "separate" else kind
+
+
 def model_kinds(cfg: Config) -> list[str]:
-    """The limb kinds `markers.limbs` names, arm first."""
+    """The models the settings need: the limb kinds `markers.limbs` names, arm first, then "rating" (the arms'
+    rating model) when arms are watched and model.rating is separate."""
     from livelaban.capture.limbs import split_limb
 
     kinds = {split_limb(limb)[1] for limb in cfg.markers.limbs}
-    return [k for k in ("arm", "leg") if k in kinds]
+    out: list[str] = [k for k in ("arm", "leg") if k in kinds]
+    return out + ["rating"] if "arm" in kinds and cfg.model.rating == "separate" else out
 
 
 def load_models(cfg: Config, data: dict | None = None) -> dict:
@@ -74,8 +90,10 @@ def as_models(model) -> dict:
     return dict(model) if isinstance(model, dict) else {"arm": model}
 
 
-def _voter(cfg: Config, model, limb: str):
+def _voter(cfg: Config, model, limb: str, rating_model=None):
+    """A limb's voter: its feature stream and its scorer with `model`, and with a `rating_model` its rater."""
     from livelaban.effort.features import FeatureStream
+    from livelaban.segment.rater import Rater, shared_selection
     from livelaban.segment.scorer import IncrementalScorer
     from livelaban.segment.segmenter import Voter
 
@@ -83,25 +101,31 @@ def _voter(cfg: Config, model, limb: str):
     scorer = IncrementalScorer(
         model=model, min_len=sc.min_len, max_len=sc.max_len, vote=sc.vote, confidence=sc.confidence
     )
+    select, rater = model.feature_index, None
+    if rating_model is not None:
+        select, columns = shared_selection(model.feature_index, rating_model.feature_index)
+        rater = Rater.of(IncrementalScorer(model=rating_model, min_len=sc.min_len, max_len=sc.max_len),
+                         scorer, columns, len(model.feature_index))
     features = FeatureStream(
-        select=model.feature_index,
+        select=select,
         min_len=scorer.feature_min_len,
         max_len=scorer.feature_max_len,
         fps=cfg.resample.rate_hz,
     )
-    return Voter(limb, features, scorer, cfg.markers.weight(limb), sc.min_extent)
+    return Voter(limb, features, scorer, cfg.markers.weight(limb), sc.min_extent, rater)
 
 
 def build_segmenter(cfg: Config, model, *, performer: str = "0", keep_trace: bool = False,
                     limbs: tuple[str, ...] = ("right_arm",)):
     """The segmenter of one performer: a voter per limb in `limbs`, each with its kind's model of `model`
-    (`as_models`)."""
+    (`as_models`), and the arms with the rating model when `model` has one ("rating")."""
     from livelaban.capture.limbs import split_limb
     from livelaban.segment.peaks import make_pickers
     from livelaban.segment.segmenter import Segmenter
 
     models = as_models(model)
-    voters = [_voter(cfg, models[split_limb(limb)[1]], limb) for limb in limbs]
+    voters = [_voter(cfg, models[kind], limb, models.get("rating") if kind == "arm" else None)
+              for limb, kind in ((limb, split_limb(limb)[1]) for limb in limbs)]
     picker, provisional = make_pickers(cfg.peaks)
     return Segmenter(
         voters=voters,
@@ -124,7 +148,7 @@ def watched_limbs(cfg: Config, names, model, *, performer: str = "0"):
     unrated = [limb for limb in cfg.markers.limbs if limb not in asked]
     if not asked:
         raise ConfigError(f"markers.limbs: {cfg.markers.limbs}, but there is a model only for "
-                          f"{', '.join(sorted(models))} limbs")
+                          f"{', '.join(sorted(k for k in models if k != 'rating'))} limbs")
     maps, missing = map_limbs(names, limbs=asked, preset=cfg.markers.preset, side=cfg.markers.side,
                               overrides=cfg.markers.map or None)
     note = None

@@ -127,6 +127,19 @@ def test_quick_distillation_is_deterministic_per_seed(tmp_path, capsys):
     assert report["agreement"]["held_out"][0]["n"] > 10_000  # the student ran through the scorer
     shipped = ROOT / "livelaban" / "models" / "effort-distilled.onnx"
     assert main(["distill", "--quick", "--out", str(shipped)]) == 2  # a toy never replaces the shipped file
+    assert main(["distill", "--quick", "--methods", "emote,tai-chi", "--out", str(paths[0])]) == 2
+    assert "--methods takes a comma-separated list of emote, warp, dynamics" in capsys.readouterr().err
+
+
+def test_a_model_of_other_methods_is_distilled_on_their_takes():
+    """`livelaban distill --methods`: the takes of each stylisation method the teacher was trained with
+    (here `dynamics` alone, on synthetic bases), normalised as the training normalises them."""
+    takes = D.arm_takes(1, ("dynamics",))(7)
+    assert len(takes) == 4 * 3 * 8  # one performer x factor x level x slot
+    for points, start, end in takes[:5]:
+        assert points.shape[1:] == (5, 3) and 0 <= start < end <= len(points)
+        assert np.isfinite(points[start:end]).all()
+    assert D.arm_takes(1, ("dynamics",))(7)[3][0].tobytes() == takes[3][0].tobytes()  # seeded
 
 
 SERVE = ROOT.parent / "shared" / "data" / "c3d" / "ktk_kinematics_tennis_serve.c3d"

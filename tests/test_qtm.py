@@ -434,7 +434,8 @@ def test_driver_receives_every_frame_with_labels_and_nan(server, script, transpo
         c = drv.counters
         assert c["frames"] == script.n_frames
         assert c["dropped"] == c["malformed"] == c["reconnects"] == c["overflow"] == c["foreign"] == 0
-        assert drv.session.idle and drv.last_event == qp.Event.CAPTURE_STOPPED
+        # the capture-stopped event may come in a later read than "no more data"
+        assert wait_until(lambda: drv.session.idle and drv.last_event == qp.Event.CAPTURE_STOPPED)
         assert drv.qtm_version.startswith("QTM Version is")
         want = "StreamFrames AllFrames " + ("UDP:%d " % drv.udp_address[1] if transport == "udp" else "")
         assert server.commands[:4] == ["Version 1.22", "QTMVersion", "GetParameters General 3D",

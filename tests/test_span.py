@@ -34,6 +34,12 @@ def model():
 
 
 @pytest.fixture(scope="module")
+def rater():
+    """The arms' rating model: what `livelaban effort` rates arms with under the shipped config (decision 37)."""
+    return EffortModel.load(limb="rating")
+
+
+@pytest.fixture(scope="module")
 def points():
     return model_points(read_recording(DEMO), Config())
 
@@ -171,11 +177,12 @@ def _run(*argv: str) -> tuple[int, str, str]:
 
 
 @pytest.fixture(scope="module")
-def tennis(model):
-    """The serve's four limbs (model frames) and the models per kind, each loaded once."""
+def tennis(rater):
+    """The serve's four limbs (model frames) and the models that rate each kind (the arms' rating model, the
+    legs' model), each loaded once."""
     rec = read_recording(TENNIS)
     points = {limb: model_points(rec, Config(), side=limb.split("_")[0], kind=limb.split("_")[1]) for limb in LIMBS}
-    return points, {"arm": model, "leg": EffortModel.load(limb="leg")}
+    return points, {"arm": rater, "leg": EffortModel.load(limb="leg")}
 
 
 @pytest.fixture(scope="module")
@@ -215,12 +222,12 @@ def test_every_limb_rates_and_the_performer_is_their_mean(tennis, tennis_json):
 
 
 @needs_data
-def test_one_limb_is_the_old_one_arm_output(tennis, tennis_json, model):
+def test_one_limb_is_the_old_one_arm_output(tennis, tennis_json, rater):
     """`--limb right_arm` (and its old name `right`) rate the right arm alone, as `--limb right` did: the
-    layout and the numbers of the one-arm path (`rate_span` on `model_points(side="right")`), which is also
-    what `--limb all` reports for that limb."""
+    layout and the numbers of the one-arm path (`rate_span` on `model_points(side="right")`, with the rating
+    model), which is also what `--limb all` reports for that limb."""
     points, _ = tennis
-    old = rate_span(points["right_arm"], 60, 120, model=model).as_dict()
+    old = rate_span(points["right_arm"], 60, 120, model=rater).as_dict()
     assert tennis_json["right_arm"] == tennis_json["right"] == old
     mine = tennis_json["all"]["limbs"]["right_arm"]
     assert {k: mine[k] for k in ("effort", "ratings", "valid_fraction", "n_segments")} == \

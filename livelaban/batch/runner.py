@@ -116,12 +116,12 @@ def run_batch(inputs: list[str], outdir: str | Path, cfg: Config, *, jobs: int |
     `ray`: None for the local pool; "" for a local Ray; an address ("auto", "ray://host:10001") to join one.
     """
     from livelaban.effort.model import EffortModel
-    from livelaban.wiring import load_models, model_kinds
+    from livelaban.wiring import load_models, model_kinds, model_path
 
     t0 = time.monotonic()
     outdir = Path(outdir)
-    model_data = {kind: EffortModel.read_bytes((cfg.model.leg_path if kind == "leg" else cfg.model.path) or None,
-                                               mode=cfg.model.mode, limb=kind) for kind in model_kinds(cfg)}
+    model_data = {kind: EffortModel.read_bytes(model_path(cfg, kind) or None, mode=cfg.model.mode, limb=kind)
+                  for kind in model_kinds(cfg)}
     load_models(cfg, model_data)  # a model that does not fit the settings stops here
     backend = _backend(cfg, model_data, jobs, ray)
     rate = cfg.resample.rate_hz

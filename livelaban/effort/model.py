@@ -44,13 +44,18 @@ _HALVES = {FORMAT_V2: ("Z", "ZG"), FORMAT_V3: ("A", "AG")}  # (first half's outp
 SHIPPED = {"ensemble": "effort.onnx", "distilled": "effort-distilled.onnx"}  # model.mode -> file in livelaban/models
 
 
+RATING = "effort-rating.onnx"  # the arms' rating model (livelaban/segment/rater.py), the same in either mode
+
+
 def shipped_name(mode: str, limb: str = "arm") -> str:
     """The file in livelaban/models shipped for `mode` and the limb kind: effort.onnx, effort-leg.onnx,
-    effort-distilled.onnx, effort-leg-distilled.onnx."""
+    effort-distilled.onnx, effort-leg-distilled.onnx; for "rating" (the arms' rating model) effort-rating.onnx."""
     if mode not in SHIPPED:
         raise ModelError(f"mode must be one of {list(SHIPPED)}, got {mode!r}")
+    if limb == "rating":
+        return RATING
     if limb not in ("arm", "leg"):
-        raise ModelError(f"limb must be 'arm' or 'leg', got {limb!r}")
+        raise ModelError(f"limb must be 'arm', 'leg' or 'rating', got {limb!r}")
     return SHIPPED[mode] if limb == "arm" else SHIPPED[mode].replace("effort", "effort-leg", 1)
 _REQUIRED_META = ("format", "feature_names", "feature_index", "shifts", "rate_hz", "seed", "version", "factors", "classes")
 

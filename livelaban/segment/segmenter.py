@@ -13,7 +13,8 @@ in lockstep (one model frame gives every limb the same new segment end), so a bi
 at once. A limb whose points are NaN (occluded for longer than the resampler bridges) has its segments
 skipped by its scorer: it stops voting, and votes again once its features are valid. A `Segment` event's
 Effort is the mean of every limb's ratings of the segments inside it, but for a limb at rest
-(`Voter.min_extent`), which neither votes nor rates.
+(`Voter.min_extent`), which neither votes nor rates; a limb with a `Rater` (`livelaban.segment.rater`) is
+rated by its rating model, not by its vote model.
 
 Latency, in model frames after a boundary at frame f has happened (stated, not hidden):
 - its end votes are complete at f + m + feature lag (m = 5 boundary shift);
@@ -49,7 +50,8 @@ from livelaban.errors import ConfigError, InvariantError
 from livelaban.output.events import Boundary, Event, Segment
 from livelaban.params import check_int, check_number
 from livelaban.segment.histogram import BoundaryHistogram
-from livelaban.segment.scorer import MAX_VOTE, IncrementalScorer
+from livelaban.segment.rater import Rater
+from livelaban.segment.scorer import MAX_VOTE, IncrementalScorer, ScoredFrame
 from livelaban.stage import Picker, Stage
 
 
@@ -76,6 +78,10 @@ class Voter:
     read, [e - max_len - m, e + m] (3.5 s): a limb at rest has no gesture to cut, however confidently its nets
     rate its stillness, while a rest between a moving limb's strokes still votes as in the paper. 0: every
     properly classified segment votes (the paper, which watched one moving arm).
+
+    `rater`: a second model that rates the limb's segments for their Effort (`livelaban.segment.rater`); the
+    features then hold both models' columns, and the limb's Effort is the rater's. None: the vote model rates
+    (the paper).
     """
 
     name: str
@@ -83,6 +89,7 @@ class Voter:
     scorer: IncrementalScorer
     weight: float = 1.0
     min_extent: float = 0.0
+    rater: Rater | None = None
 
 
 class Segmenter:
@@ -173,6 +180,8 @@ class Segmenter:
         for v in self.voters:
             v.features.reset()
             v.scorer.reset()
+            if v.rater is not None:
+                v.rater.reset()
         for stage in (self.picker, self.provisional_picker):
             if stage is not None:
                 stage.reset()
@@ -232,22 +241,30 @@ class Segmenter:
         self._last_end = end
         events: list[Event] = []
         for i, (voter, limb_rows) in enumerate(zip(self.voters, rows)):
-            self._vote(i, voter, voter.scorer.score(end, limb_rows))
+            if voter.rater is None:
+                self._vote(i, voter, voter.scorer.score(end, limb_rows))
+            else:
+                self._vote(i, voter, voter.scorer.score(end, voter.rater.vote_rows(limb_rows)), rates=False)
+                scored = voter.rater.score(end, limb_rows)
+                if len(scored.starts) and not self._resting(i, voter, scored.end, voter.rater.scorer.max_shift):
+                    self._keep(scored)
         if self.provisional_picker is not None:
             events += self._provisional(*self.end_histogram.advance(end), frame)
         events += self._finals(*self.histogram.advance(end), frame)
         return events
 
-    def _extent(self, i: int, end: int) -> float:
-        """The bounding-box diagonal of limb i's distal point over the frames the segments ending at `end` can
-        read: [end - max_len - m, end + m] (all in by now)."""
-        m = self.scorer.max_shift
+    def _resting(self, i: int, voter: Voter, end: int, m: int) -> bool:
+        """Whether limb i was at rest (`Voter.min_extent`) over the frames that the segments ending at `end`
+        can read with boundary shifts of ±m: [end - max_len - m, end + m] (all in by now)."""
+        if voter.min_extent <= 0.0:
+            return False
         cap = self._distal.shape[1]
-        return distal_extent(self._distal[i, np.arange(max(end - self.scorer.max_len - m, 0), end + m + 1) % cap])
+        frames = np.arange(max(end - self.scorer.max_len - m, 0), end + m + 1) % cap
+        return at_rest(distal_extent(self._distal[i, frames]), voter.min_extent)
 
-    def _vote(self, i: int, voter: Voter, scored) -> None:
-        """Add one limb's votes (times its weight) to the histograms and keep its ratings."""
-        if len(scored.starts) and voter.min_extent > 0.0 and at_rest(self._extent(i, scored.end), voter.min_extent):
+    def _vote(self, i: int, voter: Voter, scored: ScoredFrame, *, rates: bool = True) -> None:
+        """Add one limb's votes (times its weight) to the histograms and keep its ratings (`rates`)."""
+        if len(scored.starts) and self._resting(i, voter, scored.end, voter.scorer.max_shift):
             return  # the limb was at rest over every frame these segments can read: no vote, no Effort
         votes = scored.votes
         if votes:
@@ -259,11 +276,15 @@ class Segmenter:
             self.histogram.add_many(frames, np.where(is_end, weights, weights * self.start_weight))
             if self.provisional_picker is not None and is_end.any():
                 self.end_histogram.add_many(frames[is_end], weights[is_end])
-        if len(scored.starts):
-            diff = scored.ratings[:, :, 2] - scored.ratings[:, :, 0]
-            self._ratings.append((scored.end, scored.starts, diff))
-            while self._ratings and self._ratings[0][0] < scored.end - self.effort_horizon:
-                self._ratings.popleft()
+        if rates and len(scored.starts):
+            self._keep(scored)
+
+    def _keep(self, scored: ScoredFrame) -> None:
+        """Keep rated segments' (condensing − indulging) for the `Segment` events."""
+        diff = scored.ratings[:, :, 2] - scored.ratings[:, :, 0]
+        self._ratings.append((scored.end, scored.starts, diff))
+        while self._ratings and self._ratings[0][0] < scored.end - self.effort_horizon:
+            self._ratings.popleft()
 
     def flush(self) -> list:
         """End of stream: every bin held is final now; what the pickers still hold comes out, and the

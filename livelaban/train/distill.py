@@ -45,6 +45,7 @@ from livelaban.train.mlp import fit_mlp
 from livelaban.train.segments import segment_features
 from livelaban.train.selection import _standardise_fit, pca_components
 from livelaban.train.session import session_points, transitions
+from livelaban.train.stylise import generate_styled
 
 SESSION_SEEDS = 30_000  # distillation session i of seed s: SESSION_SEEDS + 100 * s + i (training: 10_000+, checks: 20_000+)
 CHECK_SEEDS = 40_000  # held-out agreement session i of seed s: CHECK_SEEDS + 100 * s + i
@@ -116,13 +117,18 @@ def arm_sessions(duration_s: float) -> SessionSource:
     return source
 
 
-def arm_takes(n_performers: int) -> TakeSource:
-    """The arm corpus's takes, normalised as the training normalises them (`up_axis="y"`)."""
+def arm_takes(n_performers: int, methods: tuple[str, ...] = ("emote",), bases=()) -> TakeSource:
+    """The arm corpus's takes, normalised as the training normalises them (`up_axis="y"`): the EMOTE corpus's
+    and, for the other stylisation `methods` its teacher was trained with (`stylise.generate_styled`, on
+    synthetic and the real `bases`), theirs."""
+    others = tuple(m for m in methods if m != "emote")
 
     def source(seed: int) -> list[tuple[np.ndarray, int, int]]:
         if n_performers < 1:
             return []
-        takes = generate_corpus(seed=seed, n_performers=n_performers)
+        takes = generate_corpus(seed=seed, n_performers=n_performers) if "emote" in methods else []
+        if others:
+            takes += generate_styled(seed=seed, n_performers=n_performers, methods=others, real_bases=bases)
         return [(np.asarray(normalize_offline(np.asarray(t.points, np.float64), up_axis="y")), t.stroke_start,
                  t.stroke_end) for t in takes]  # fmt: skip
 
@@ -156,13 +162,15 @@ def limb_of(model) -> str:
     return "leg" if model.meta.get("limb") == "leg" else "arm"
 
 
-def sources(limb: str, settings: DistillSettings) -> tuple[SessionSource, TakeSource]:
-    """The generated sessions and corpus takes a model of `limb` ("arm" or "leg") is distilled on."""
+def sources(limb: str, settings: DistillSettings, methods: tuple[str, ...] = ("emote",),
+            bases=()) -> tuple[SessionSource, TakeSource]:
+    """The generated sessions and corpus takes a model of `limb` ("arm" or "leg") is distilled on; an arm
+    model trained with other stylisation `methods` (and real `bases`) is distilled on their takes too."""
     if limb == "leg":
         return leg_sessions(settings.session_s), leg_takes(settings.corpus_performers)
     if limb != "arm":
         raise ValueError(f"limb must be 'arm' or 'leg', got {limb!r}")
-    return arm_sessions(settings.session_s), arm_takes(settings.corpus_performers)
+    return arm_sessions(settings.session_s), arm_takes(settings.corpus_performers, methods, bases)
 
 
 def _pick(cands: CandidateRatings, bounds: np.ndarray, *, near: int, n_other: int, rng: np.random.Generator) -> np.ndarray:
@@ -292,15 +300,18 @@ def _round(obj, digits: int = 4):
 
 def distill(model, model_bytes: bytes, *, seed: int = 0, settings: DistillSettings = FULL,
             sessions: SessionSource | None = None, takes: TakeSource | None = None,
+            methods: tuple[str, ...] = ("emote",), bases=(),
             progress: Progress | None = None) -> DistillResult:
     """Distil the ensemble `model` (an `EffortModel`, whose serialised bytes are `model_bytes`) into one net
-    per factor, on the sessions and takes of its limb (`sources`) unless given; deterministic for a seed on
-    one machine. The exported model's metadata holds `mode`, `limb`, the teacher's sha256 and the agreement
-    measured on `check_sessions` held-out sessions."""
+    per factor, on the sessions and takes of its limb and its stylisation `methods` and real `bases`
+    (`sources`) unless given; deterministic for a seed on one machine. The exported model's metadata holds
+    `mode`, `limb`, the teacher's sha256, the agreement measured on `check_sessions` held-out sessions and,
+    beyond EMOTE alone, `methods`."""
     s = settings
     if model.n_variants < 2:
         raise ValueError(f"{model.source} has {model.n_variants} variant: already distilled? (distil an ensemble)")
-    sessions = sessions or sources(limb_of(model), s)[0]
+    default_sessions, default_takes = sources(limb_of(model), s, methods, bases)
+    sessions, takes = sessions or default_sessions, takes or default_takes
     clock: dict[str, float] = {}
     t0 = time.perf_counter()
     data = distill_set(model, seed=seed, settings=s, sessions=sessions, takes=takes, progress=progress)
@@ -313,6 +324,8 @@ def distill(model, model_bytes: bytes, *, seed: int = 0, settings: DistillSettin
                "n_variants": int(model.n_variants), "seed": model.meta.get("seed")}  # fmt: skip
     meta = {"mode": MODE, "limb": limb_of(model), "teacher": teacher, "distill_settings": asdict(s),
             "distill_counts": data.counts, "inputs_pca": int(factors[0].components.shape[1])}  # fmt: skip
+    if tuple(methods) != ("emote",):
+        meta["methods"] = list(methods)
 
     def export(extra: dict) -> bytes:
         return build_ensemble(factors, feature_names=list(model.feature_names), feature_index=model.feature_index,
