@@ -11,7 +11,7 @@ source:
 
 markers:
   # How the stream's marker or joint names map to the model's points: auto picks the preset whose names
-  # the stream has (plug-in-gait, isb, cmu-asf, bvh, model).
+  # the stream has (plug-in-gait, isb, motive, cmu-asf, bvh, model).
   preset: auto
   # The limbs that vote: each one the stream has is rated by the nets of its kind (arm, leg) and its votes
   # add into the performer's one boundary histogram; the ones it lacks are said once in the log.

@@ -37,6 +37,48 @@ def test_a_full_body_capture_maps_all_four_limbs():
     assert len(leg.sources["pelvis"]) == 4 and leg.mirrored
 
 
+# Plug-in-Gait marker -> the Motive Baseline marker on the same landmark (WRA/WRB and WristOut/WristIn are
+# the wrist's two sides, ASI/PSI and Waist*Front/Back the pelvis's); markers Baseline has no match for dropped.
+_MOTIVE = {"STRN": "Chest", "C7": "BackTop", "ANK": "AnkleOut", "KNE": "KneeOut", "ELB": "ElbowOut",
+           "SHO": "ShoulderTop", "WRA": "WristOut", "WRB": "WristIn", "TOE": "ToeOut", "THI": "Thigh",
+           "TIB": "Shin", "UPA": "UArmHigh", "FIN": "HandOut"}
+
+
+def _motive_name(pig: str) -> str | None:
+    code = pig.split(":")[-1]
+    if code in _MOTIVE:
+        return "Skeleton:" + _MOTIVE[code]
+    side, rest = code[0], code[1:]
+    if rest in ("ASI", "PSI"):
+        return f"Skeleton:Waist{side}{'Front' if rest == 'ASI' else 'Back'}"
+    return f"Skeleton:{side}{_MOTIVE[rest]}" if side in "LR" and rest in _MOTIVE else None
+
+
+@needs_data
+def test_motive_baseline_labels_map_all_four_limbs_as_plug_in_gait_does():
+    """The tennis serve's Plug-in-Gait markers relabelled as OptiTrack Motive's Baseline marker set names them
+    (as NatNet streams them: the skeleton asset's name a prefix): every limb maps by the `motive` preset, and
+    the legs' model frames are the Plug-in-Gait take's, number for number."""
+    from livelaban.config import Config
+    from livelaban.wiring import model_points
+
+    rec = read_recording(TENNIS)
+    keep = [i for i, n in enumerate(rec.marker_names) if _motive_name(n)]
+    motive = dataclasses.replace(rec, marker_names=tuple(_motive_name(rec.marker_names[i]) for i in keep),
+                                 positions=rec.positions[:, keep])
+    assert "Skeleton:WaistRFront" in motive.marker_names and "Skeleton:LWristIn" in motive.marker_names
+    maps, missing = map_limbs(motive.marker_names, limbs=LIMBS, preset="auto")
+    assert missing == [] and {m.preset for m in maps} == {"motive"}
+    right_arm, left_leg = maps[0].sources, maps[3].sources
+    assert right_arm["wrist"] == ("Skeleton:RWristOut", "Skeleton:RWristIn") and right_arm["sternum"] == ("Skeleton:Chest",)
+    assert left_leg["hip"] == ("Skeleton:WaistLFront", "Skeleton:WaistLBack") and len(left_leg["pelvis"]) == 4
+    for side in ("right", "left"):
+        np.testing.assert_array_equal(model_points(motive, Config(), side=side, kind="leg"),
+                                      model_points(rec, Config(), side=side, kind="leg"))
+        arm = model_points(motive, Config(), side=side)  # the sternum is STRN alone here, CLAV+STRN there
+        assert np.isfinite(arm).all() and arm.shape == model_points(rec, Config(), side=side).shape
+
+
 @needs_data
 def test_a_single_arm_stream_has_fewer_voters_and_a_stream_of_no_limb_is_an_error_naming_its_markers():
     rec = read_recording(PYOMECA)

@@ -198,7 +198,7 @@ def test_mean_of_available_markers_and_nan_policy():
 
 
 def test_presets_table():
-    assert set(PRESETS) == {"plug-in-gait", "isb", "cmu-asf", "bvh", "model"}
+    assert set(PRESETS) == {"plug-in-gait", "isb", "motive", "cmu-asf", "bvh", "model"}
     assert PRESETS["plug-in-gait"]["wrist"][0] == ["RWRA", "RWRB"]
     for preset, table in PRESETS.items():
         assert set(table) == set(MODEL_POINTS[:4]), preset

@@ -98,6 +98,20 @@ _TEMPLATES: dict[str, dict[str, list[list[str]]]] = {
         "pelvis": [["L_IAS", "R_IAS", "L_IPS", "R_IPS"], ["LIAS", "RIAS", "LIPS", "RIPS"],
                    ["ASISl", "ASISr", "PSISl", "PSISr"], ["L_IAS", "R_IAS"]],
     },
+    # OptiTrack Motive's Baseline skeleton marker set (37 markers; NatNet streams them as "Skeleton:RWristOut",
+    # the asset's name a prefix): WristOut/WristIn either side of the wrist, ElbowOut, ShoulderTop (the
+    # acromion), Chest (on the sternum); KneeOut, AnkleOut, and four waist markers, front and back each side,
+    # whose side's pair is the hip and all four the pelvis. Motive's Conventional sets use Plug-in-Gait names.
+    "motive": {
+        "wrist": [["{R}WristOut", "{R}WristIn"], ["{R}WristOut"], ["{R}WristIn"]],
+        "elbow": [["{R}ElbowOut"]],
+        "shoulder": [["{R}ShoulderTop"], ["{R}ShoulderBack"]],
+        "sternum": [["Chest"]],
+        "ankle": [["{R}AnkleOut"]],
+        "knee": [["{R}KneeOut"]],
+        "hip": [["Waist{R}Front", "Waist{R}Back"], ["Waist{R}Front"]],
+        "pelvis": [["WaistLFront", "WaistRFront", "WaistLBack", "WaistRBack"], ["WaistLFront", "WaistRFront"]],
+    },
     # CMU ASF/AMC joint positions, named by the bone whose DISTAL end they are: rclavicle ends at the
     # shoulder, rhumerus at the elbow, rradius at the wrist; thorax ends at the base of the neck, on the
     # spine where both clavicles start (the nearest joint to the sternum).
