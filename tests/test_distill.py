@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from livelaban.drivers.formats import read_recording
 
 from livelaban.cli import main, read_truth
 from livelaban.config import Config, ModelConfig, replace_in
@@ -18,7 +19,7 @@ from livelaban.output.events import Boundary
 from livelaban.segment.scorer import IncrementalScorer, score_offline
 from livelaban.train import distill as D
 from livelaban.train.segments import segment_features
-from livelaban.wiring import build_segmenter, load_model, run_offline
+from livelaban.wiring import build_segmenter, load_model, model_points, run_offline
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "replay" / "demo.c3d"
@@ -162,3 +163,30 @@ def test_distilled_mode_has_a_leg_model_and_every_limb_votes():
     (chain,) = pipe.chains.values()
     assert [v.name for v in chain.segmenter.voters] == ["right_arm", "left_arm", "right_leg", "left_leg"]
     assert sum(isinstance(e, Boundary) and e.status == "final" for e in events) >= 3
+
+
+def test_folding_a_one_variant_model_keeps_its_numbers_and_every_shipped_student_is_folded():
+    """`train/fold.py`: the projection and the first layer as one MatMul give the same first-layer rows and
+    ratings (float rounding apart) on real feature rows; an ensemble is refused; the shipped students are
+    folded (what `livelaban distill` now writes)."""
+    from livelaban.train.export import tiny_ensemble
+    from livelaban.train.fold import fold_single_variant
+
+    data = tiny_ensemble(40, n_variants=1, seed=3)
+    plain, folded = EffortModel.from_bytes(data), EffortModel.from_bytes(fold_single_variant(data))
+    assert (plain.meta["layout"], folded.meta["layout"]) == ("hidden", "folded")
+    points = model_points(read_recording(ROOT / "replay" / "demo.c3d"), Config())
+    sc = IncrementalScorer(model=plain)
+    fs = FeatureStream(select=plain.feature_index, min_len=sc.feature_min_len, max_len=sc.feature_max_len)
+    rows = np.concatenate([r for p in points[:200] for _, r in fs.process(p)])
+    rows = rows[np.isfinite(rows).all(axis=1)]
+    assert len(rows) > 10_000
+    a, b = plain.prepare(rows), folded.prepare(rows)
+    np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(folded.rate_prepared(b[:500]), plain.rate_prepared(a[:500]), atol=1e-5)
+    assert np.abs(plain.rate_prepared(a[:500]) - plain.rate_prepared(a[500:1000])).max() > 0.01  # not constant
+    with pytest.raises(ValueError, match="boundary variants"):
+        fold_single_variant(tiny_ensemble(40, n_variants=9))
+    for name in ("effort-distilled", "effort-leg-distilled", "effort-rating"):
+        shipped = EffortModel.load(ROOT / "livelaban" / "models" / f"{name}.onnx")
+        assert shipped.meta["layout"] == "folded" and shipped.n_variants == 1, name

@@ -17,7 +17,8 @@ and the incremental scorer, the numbers the live scorer computes); inputs are th
 features (`segments.segment_features`, the model's `feature_index`). All factors share one standardisation
 and whitened PCA of those features; each factor's net (`mlp.fit_mlp`, one sigmoid hidden layer) is fitted
 to its three soft targets by the cross-entropy. The result is exported by `export.build_ensemble` with one
-variant (shifts [[0, 0]]), so `EffortModel` and `IncrementalScorer` run it unchanged (max_shift 0).
+variant (shifts [[0, 0]]) and its projection folded into the first layer (`train/fold.py`), so `EffortModel`
+and `IncrementalScorer` run it unchanged (max_shift 0).
 
 A leg ensemble (metadata `limb: leg`) is distilled the same way on the leg's sessions and corpus
 (`leg_session`, `legs`); `sources` picks them from the teacher's metadata.
@@ -38,6 +39,7 @@ from livelaban.effort.span import CandidateRatings
 from livelaban.output.events import FACTORS
 from livelaban.train.corpus import generate_corpus
 from livelaban.train.export import FactorModel, build_ensemble, numpy_forward
+from livelaban.train.fold import fold_single_variant
 from livelaban.train.leg_session import leg_session_points
 from livelaban.train.legs import generate_leg_corpus
 from livelaban.train.miscut import distance_to
@@ -327,10 +329,10 @@ def distill(model, model_bytes: bytes, *, seed: int = 0, settings: DistillSettin
     if tuple(methods) != ("emote",):
         meta["methods"] = list(methods)
 
-    def export(extra: dict) -> bytes:
-        return build_ensemble(factors, feature_names=list(model.feature_names), feature_index=model.feature_index,
-                              shifts=np.zeros((1, 2), np.int64), seed=seed, rate_hz=model.rate_hz,
-                              extra={**meta, **extra})  # fmt: skip
+    def export(extra: dict) -> bytes:  # one variant: the projection folded into the first layer (train/fold.py)
+        return fold_single_variant(build_ensemble(
+            factors, feature_names=list(model.feature_names), feature_index=model.feature_index,
+            shifts=np.zeros((1, 2), np.int64), seed=seed, rate_hz=model.rate_hz, extra={**meta, **extra}))
 
     t0 = time.perf_counter()
     student = EffortModel(export({}), threads=1, source="<distilled>")
