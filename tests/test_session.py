@@ -194,3 +194,30 @@ def test_shipped_replay_files_are_what_the_code_makes(noisy):
     assert [int(r["frame"]) for r in rows] == transitions(noisy[1])
     rows = list(csv.DictReader((REPO / "replay" / "demo.strokes.csv").open()))
     assert [int(r["frame"]) for r in rows] == noisy[1]
+
+
+def test_a_flowing_session_has_no_hold_and_stays_continuous():
+    """`flowing=True`: each stroke starts 2-8 frames before the previous one ends (boundaries in stroke
+    order), the two superpose, so no marker jumps at a join and the arm stays near its lengths; a transition
+    is the middle of the overlap. (A session with holds is unchanged by the option: the shipped demo is still
+    what the code makes, `test_shipped_replay_files_are_what_the_code_makes`.)"""
+    rec, bounds = generate_session(seed=5, duration_s=30.0, marker_noise_m=0.0, flowing=True)
+    starts, ends = bounds[0::2], bounds[1::2]
+    overlaps = [e1 - s2 for e1, s2 in zip(ends[:-1], starts[1:])]
+    assert len(overlaps) >= 8 and all(2 <= o <= 8 for o in overlaps)
+    assert transitions(bounds)[1:-1] == [(e1 + s2) // 2 for e1, s2 in zip(ends[:-1], starts[1:])]
+    p = rec.positions.astype(np.float64)
+    names = {n: i for i, n in enumerate(rec.marker_names)}
+    assert np.linalg.norm(np.diff(p, axis=0), axis=2).max() < 0.12  # no jump at a join (12 m/s at 100 Hz)
+    upper = np.linalg.norm(p[:, names["RSHO"]] - p[:, names["RELB"]], axis=1)
+    assert np.ptp(upper) / upper.mean() < 0.05  # superposed joint positions keep the bone within 5 %
+    wrist = (p[:, names["RWRA"]] + p[:, names["RWRB"]]) / 2
+    speed = np.linalg.norm(np.diff(wrist, axis=0), axis=1) * rec.rate_hz
+    held, _ = generate_session(seed=5, duration_s=30.0, marker_noise_m=0.0)
+    hw = held.positions.astype(np.float64)
+    h_speed = np.linalg.norm(np.diff((hw[:, names["RWRA"]] + hw[:, names["RWRB"]]) / 2, axis=0), axis=1) * 100
+    h_bounds = held.meta["boundaries"]
+    still = [h_speed[int(e / 30 * 100) + 5 : int(s / 30 * 100) - 5] for e, s in zip(h_bounds[1:-1:2], h_bounds[2::2])]
+    assert max(seg.max() for seg in still if seg.size) < 0.05  # with holds: the wrist stops between strokes
+    joins = [speed[int(o / 30 * 100)] for o in transitions(bounds)[1:-1]]
+    assert np.median(joins) > 0.05  # flowing: at the middle of an overlap it does not

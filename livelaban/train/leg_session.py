@@ -23,10 +23,9 @@ from livelaban.capture.normalize import normalize_offline
 from livelaban.errors import LivelabanError
 from livelaban.train.leg_stroke import LEG_PRIMITIVES, LegPerformer, leg_pose, plan_leg, sample_leg_performer
 from livelaban.train.legs import to_world
-from livelaban.train.session import HOLD_FRAMES, REST_S, _session_efforts
+from livelaban.train.session import HOLD_FRAMES, OVERLAP_FRAMES, REST_S, _session_efforts
 from livelaban.train.stroke import FPS
 
-OVERLAP_FRAMES = (2, 8)  # a flowing session's next stroke starts this many frames before the previous one ends
 FLOWING_TEMPO = (0.75, 1.3)  # and each stroke's duration is multiplied by a factor drawn in this range
 
 
