@@ -1,5 +1,6 @@
 """The Effort of a chosen span of a take: the mean over the candidate segments inside it, each rated by the
-ensemble as the live loop rates it.
+model that rates the live loop's `Segment` Effort (`livelaban effort` passes the arms' rating model under
+`model.rating: separate`, decision 37, else the vote model), as the live loop rates it.
 
 A `Segment` event's Effort is the mean, over the rated candidate segments [s, e] inside it, of the
 (condensing − indulging) rating (`livelaban.segment.segmenter`); a span is rated the same way, so the Effort of
