@@ -116,10 +116,14 @@ def test_segmenter_in_distilled_mode_finds_the_demo_boundaries(distilled):
 
 def test_quick_distillation_is_deterministic_per_seed(tmp_path, capsys):
     paths = [tmp_path / name for name in ("a.onnx", "b.onnx", "c.onnx")]
-    for path, seed in zip(paths, ("0", "0", "1")):
-        assert main(["distill", "--quick", "--seed", seed, "--out", str(path)]) == 0
+    by_path = ["--model", str(ROOT / "livelaban" / "models" / "effort.onnx")]  # the same teacher, named by path
+    for path, seed, teacher in zip(paths, ("0", "0", "1"), ([], [], by_path)):
+        assert main(["distill", "--quick", "--seed", seed, *teacher, "--out", str(path)]) == 0
     a, b, c = (p.read_bytes() for p in paths)
     assert a == b and a != c
+    # a teacher read from a file is named by its file name, not its folder: the bytes do not depend on where it is
+    sources = [json.loads(p.with_name(f"{p.stem}-report.json").read_text())["teacher"]["source"] for p in paths]
+    assert sources == ["livelaban/models/effort.onnx (shipped)"] * 2 + ["effort.onnx"]
     assert "vote agreement" in capsys.readouterr().err
     student = EffortModel.from_bytes(a)
     assert student.mode == "distilled" and student.shifts.tolist() == [[0, 0]]

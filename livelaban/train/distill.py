@@ -30,6 +30,7 @@ import hashlib
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -322,7 +323,9 @@ def distill(model, model_bytes: bytes, *, seed: int = 0, settings: DistillSettin
     factors = fit_distilled(data, seed=seed, settings=s, progress=progress)
     clock["fit_s"] = time.perf_counter() - t0
     fit = agreement(data.targets, _forward(factors, data.x), confidence=s.confidence)
-    teacher = {"source": model.source, "sha256": hashlib.sha256(model_bytes).hexdigest(),
+    # the teacher's file name, not its folder: the same teacher gives the same bytes wherever it lies
+    name = model.source if model.source.endswith("(shipped)") else Path(model.source).name
+    teacher = {"source": name, "sha256": hashlib.sha256(model_bytes).hexdigest(),
                "n_variants": int(model.n_variants), "seed": model.meta.get("seed")}  # fmt: skip
     meta = {"mode": MODE, "limb": limb_of(model), "teacher": teacher, "distill_settings": asdict(s),
             "distill_counts": data.counts, "inputs_pca": int(factors[0].components.shape[1])}  # fmt: skip
