@@ -409,9 +409,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limb", choices=("arm", "leg"), default="arm",
                    help="the corpus and sessions: arm (default) or leg (default output: the package's "
                         "models/effort-leg.onnx; ./effort-leg-quick.onnx with --quick)")
-    p.add_argument("--methods", default="emote", metavar="LIST",
+    p.add_argument("--methods", metavar="LIST",
                    help="the arm corpus's stylisation methods, comma-separated, of emote, warp, dynamics (default: "
-                        "emote, the shipped model; docs/model.md, \"Other stylisation methods\")")
+                        "emote, the shipped vote model; with --rating all three; docs/model.md, \"Other "
+                        "stylisation methods\")")
+    p.add_argument("--rating", metavar="OUT", help="then distil the trained ensemble into the arms' rating model OUT "
+                   "(the shipped one: livelaban train --seed 0 -o effort-3m.onnx --rating "
+                   "livelaban/models/effort-rating.onnx; decision 37)")
     p.add_argument("--data", metavar="DIR", help="the real recordings whose movement pieces warp and dynamics "
                    "stylise (default: $LIVELABAN_DATA or ../shared/data; --quick uses them only when given)")
     p.add_argument("--no-real", action="store_true",

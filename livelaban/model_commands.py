@@ -57,7 +57,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from livelaban.train.pipeline import train
     from livelaban.train.settings import FULL, QUICK
 
-    args.methods = _methods("train", args.methods)
+    if args.rating and args.limb == "leg":
+        print("livelaban train: --rating distils an arm model (there is no leg rating model)", file=sys.stderr)
+        return 2
+    default = "emote,warp,dynamics" if args.rating else "emote"
+    args.methods = _methods("train", default if args.methods is None else args.methods)
     if args.methods is None:
         return 2
     tqdm = require("tqdm").tqdm
@@ -108,6 +112,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         f"held-out, variant {avg['variant_train']:.3f} train / {avg['variant_test_perturbed']:.3f} held-out",
         file=sys.stderr,
     )
+    if args.rating:  # the arms' rating model: this ensemble distilled on its methods' takes (decision 37)
+        return _cmd_distill(argparse.Namespace(
+            model=str(out), out=args.rating, seed=args.seed, quick=args.quick, methods=",".join(args.methods),
+            data=args.data, no_real=args.no_real))
     return 0
 
 
@@ -119,13 +127,15 @@ def _cmd_distill(args: argparse.Namespace) -> int:
     from livelaban.train.distill import FULL, QUICK, distill
 
     out = Path(args.out) if args.out else Path("effort-distilled-quick.onnx" if args.quick else "effort-distilled.onnx")
-    if args.quick and out.resolve() == (Path(livelaban.__file__).parent / "models" / "effort-distilled.onnx").resolve():
-        print(f"livelaban distill: {out} is the shipped distilled model; --quick would replace it with a toy",
-              file=sys.stderr)
+    shipped = [(Path(livelaban.__file__).parent / "models" / n).resolve()
+               for n in ("effort-distilled.onnx", "effort-leg-distilled.onnx", "effort-rating.onnx")]
+    if args.quick and out.resolve() in shipped:
+        print(f"livelaban distill: {out} is a shipped model; --quick would replace it with a toy", file=sys.stderr)
         return 2
     data, source = EffortModel.read_bytes(args.model or None)
     teacher = EffortModel(data, source=source)
-    args.methods = _methods("distill", args.methods or ",".join(teacher.meta.get("methods", ["emote"])))
+    own = ",".join(teacher.meta.get("methods", ["emote"]))
+    args.methods = _methods("distill", own if args.methods is None else args.methods)
     if args.methods is None:
         return 2
     args.limb = teacher.meta.get("limb", "arm")

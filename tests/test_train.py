@@ -70,7 +70,8 @@ def test_selection_finds_the_informative_features_and_a_curve_apex():
 
 @pytest.fixture(scope="module")
 def quick_runs(tmp_path_factory):
-    """Two quick trainings of seed 0: a.onnx, and the default output of a run in the folder itself."""
+    """Two quick trainings of seed 0: a.onnx, and the default output of a run in the folder itself, which also
+    distils its ensemble into a rating model (`--rating r.onnx`, the three methods by default)."""
     import os
 
     d = tmp_path_factory.mktemp("train")
@@ -79,7 +80,7 @@ def quick_runs(tmp_path_factory):
     here = os.getcwd()
     os.chdir(d)  # the default output is the working directory
     try:
-        assert main(["train", "--quick", "--seed", "0", *methods]) == 0
+        assert main(["train", "--quick", "--seed", "0", "--rating", "r.onnx"]) == 0
     finally:
         os.chdir(here)
     return d
@@ -91,6 +92,21 @@ def test_quick_training_is_deterministic(quick_runs):
     assert a.feature_names == b.feature_names and np.array_equal(a.shifts, b.shifts)
     x = np.random.default_rng(0).normal(size=(20, a.n_variants, len(a.feature_index))).astype(np.float32)
     assert np.abs(a.rate(x) - b.rate(x)).max() <= 1e-5
+
+
+def test_train_rating_distils_the_ensemble_it_trained(quick_runs, capsys):
+    """`livelaban train --rating OUT`: the three methods' ensemble, then its student on their takes, named by
+    its teacher's file name and sha256 (the shipped rating model's one command, decision 37)."""
+    import hashlib
+
+    teacher = (quick_runs / "effort-quick.onnx").read_bytes()
+    rating = EffortModel.load(quick_runs / "r.onnx")
+    assert (rating.mode, rating.limb, rating.meta["methods"]) == ("distilled", "arm", ["emote", "warp", "dynamics"])
+    assert rating.meta["teacher"] == {"source": "effort-quick.onnx", "sha256": hashlib.sha256(teacher).hexdigest(),
+                                      "n_variants": EffortModel.from_bytes(teacher).n_variants, "seed": 0}
+    assert json.loads((quick_runs / "effort-quick-report.json").read_text())["methods"]["warp"] > 0
+    assert main(["train", "--quick", "--limb", "leg", "--rating", str(quick_runs / "x.onnx")]) == 2
+    assert "no leg rating model" in capsys.readouterr().err
 
 
 def test_quick_training_report(quick_runs):
@@ -135,7 +151,7 @@ def test_training_never_replaces_the_shipped_model_without_force(quick_runs, cap
     assert hashlib.sha256(shipped.read_bytes()).hexdigest() == before
     # a run without -o wrote ./effort-quick.onnx and its report, not the shipped file
     assert sorted(p.name for p in quick_runs.iterdir()) == ["a-report.json", "a.onnx", "effort-quick-report.json",
-                                                            "effort-quick.onnx"]
+                                                            "effort-quick.onnx", "r-report.json", "r.onnx"]
     assert hashlib.sha256(shipped.read_bytes()).hexdigest() == before
 
 
