@@ -23,22 +23,17 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 from livelaban.drivers.base import open_driver  # noqa: E402
-from scipy.stats import spearmanr  # noqa: E402
 
 from livelaban.config import Config, replace_in  # noqa: E402
 from livelaban.effort.descriptors import descriptors  # noqa: E402
 from livelaban.errors import LivelabanError  # noqa: E402
 from livelaban.output.events import FACTORS, Segment  # noqa: E402
 from livelaban.pipeline import Pipeline  # noqa: E402
-from livelaban.train.realdata import CHECKS, scan_arms  # noqa: E402
+from livelaban.train.realdata import CHECKS, rho_per_check, scan_arms  # noqa: E402
 from livelaban.wiring import chain_factory, load_models  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 RATINGS = ("separate", "votes")
-
-
-def _rho(x: list[float], y: list[float]) -> float:
-    return float(spearmanr(x, y).statistic) if len(x) >= 3 else float("nan")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,14 +71,10 @@ def main(argv: list[str] | None = None) -> int:
           f"load {os.getloadavg()[0]:.1f}\n")
     print("| check | factor | descriptor | rating model (86_01 alone) | vote model (86_01 alone) |")
     print("|---|---|---|---|---|")
-    for j, (key, (factor, name, sign)) in enumerate(CHECKS.items()):
-        cells = []
-        for rating in RATINGS:
-            every = rows[rating]
-            cmu = [r for r in every if r[0].startswith("cmu86")]
-            pooled = _rho([r[1][j] for r in every], [r[2][j] for r in every])
-            alone = _rho([r[1][j] for r in cmu], [r[2][j] for r in cmu])
-            cells.append(f"{pooled:+.2f} ({alone:+.2f})")
+    rhos = {rating: (rho_per_check([r[1:] for r in rows[rating]]),
+                     rho_per_check([r[1:] for r in rows[rating] if r[0].startswith("cmu86")])) for rating in RATINGS}
+    for key, (factor, name, sign) in CHECKS.items():
+        cells = [f"{pooled[key]['rho']:+.2f} ({alone[key]['rho']:+.2f})" for pooled, alone in rhos.values()]
         print(f"| {key} | {factor} | {'−' if sign < 0 else '+'}{name} | " + " | ".join(cells) + " |")
     return 0
 

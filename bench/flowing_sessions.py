@@ -35,7 +35,7 @@ from livelaban.effort.span import CandidateRatings  # noqa: E402
 from livelaban.evaluate import boundary_scores  # noqa: E402
 from livelaban.output.events import Boundary  # noqa: E402
 from livelaban.train.miscut import candidate_auc  # noqa: E402
-from livelaban.train.session import generate_session, session_points, transitions  # noqa: E402
+from livelaban.train.session import generate_session, recording_points, transitions  # noqa: E402
 from livelaban.wiring import load_models, run_offline  # noqa: E402
 
 SEEDS = 50_000
@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
                 seed = SEEDS + i
                 rec, bounds = generate_session(seed=seed, duration_s=args.duration_s, flowing=flowing)
                 truth = transitions(bounds)
-                points, _, _ = session_points(seed, duration_s=args.duration_s, flowing=flowing)
+                points = recording_points(rec)
                 path = Path(tmp) / f"session-{seed}-{int(flowing)}.c3d"
                 write_c3d(path, rec)
                 for mode, cfg in configs.items():

@@ -222,13 +222,14 @@ def descriptor_check(arms: list[RealArm], model, *, min_len: int = 20, max_len: 
     for name, recording in rows.items():
         if len(recording) >= min_segments:
             per_recording[name] = {"n": len(recording),
-                                   "rho": {k: v["rho"] for k, v in _rho(recording).items()}}
+                                   "rho": {k: v["rho"] for k, v in rho_per_check(recording).items()}}
     return {"n_segments": len(every), "n_unrated": n_unrated, "n_undescribed": n_undescribed,
-            "pooled": _rho(every), "per_recording": per_recording}
+            "pooled": rho_per_check(every), "per_recording": per_recording}
 
 
-def _rho(rows: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, dict[str, float]]:
-    """Per check, the Spearman rho (and its p) of the model's value against the signed descriptor."""
+def rho_per_check(rows: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, dict[str, float]]:
+    """Per check of `CHECKS`, the Spearman rho (and its p) of the model's value against the signed descriptor,
+    over rows of (model values, signed descriptors), each in the order of `CHECKS`; NaN under 3 rows."""
     out = {}
     for j, key in enumerate(CHECKS):
         x = np.array([r[0][j] for r in rows])

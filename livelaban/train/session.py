@@ -202,12 +202,18 @@ def session_points(
     references of marker map, resampler and normaliser (the defaults are `config.yaml`'s), its stroke
     boundaries [start_1, end_1, ...] and its strokes (`Recording.meta["strokes"]`)."""
     rec, boundaries = generate_session(seed=seed, duration_s=duration_s, flowing=flowing)
+    points = recording_points(rec, rate_hz=rate_hz, max_gap_s=max_gap_s, scale_frames=scale_frames)
+    return points, boundaries, rec.meta["strokes"]
+
+
+def recording_points(rec: Recording, *, rate_hz: float = 30.0, max_gap_s: float = 0.2,
+                     scale_frames: int = 30) -> np.ndarray:
+    """A generated session's `Recording` as the model sees it (`session_points` without generating it)."""
     mm = MarkerMap.from_names(rec.marker_names)
     times = np.array([rec.time_of(k) for k in range(rec.n_frames)])
     pts = resample_offline(times, mm.apply_all(rec.positions), rate_hz=rate_hz, max_gap_s=max_gap_s,
                            source_rate_hz=rec.rate_hz)
-    points = normalize_offline(pts, up_axis=rec.up_axis, scale_frames=scale_frames)
-    return np.asarray(points), boundaries, rec.meta["strokes"]
+    return np.asarray(normalize_offline(pts, up_axis=rec.up_axis, scale_frames=scale_frames))
 
 
 def _write_frames(path: Path, frames: list[int]) -> None:
