@@ -11,8 +11,8 @@ Prints:
    `demo.boundaries.csv`) and on the tuning sessions (`generate_session(seed)`, truth their transitions): F1
    at ±0.5 s and mean error of each mode against the truth, and of the distilled boundaries against the
    ensemble's;
-3. the per-frame cost of one performer's segmenter with `--limbs` voters (per limb a feature stream and a
-   scorer; one histogram pair and the pickers), fed every limb's model frame, in both modes, alternating over
+3. the per-frame cost of one performer's segmenter with `--limbs` voters (one feature stream of every limb,
+   per limb a scorer; one histogram pair and the pickers), fed every limb's model frame, in both modes, alternating over
    `--rounds`: the arm model stands in for the leg's (same format) on different arm streams (the demo's right
    and left arms, then tuning sessions' right arms); and one limb's whole chain as `bench_live.py` times it.
 

@@ -4,6 +4,13 @@ Run: python bench/bench_features.py [--frames 600] [--n-select 300] [--seed 0]
 Prints the median and 95th percentile per frame (wall and CPU time) for the shipped model's own selection
 (`EffortModel.load().feature_index`, what the live loop computes), for a random selection and for all
 features, plus the batch path's time per segment.
+
+    python bench/bench_features.py --limbs [--file ../shared/data/cmu86/86_01.amc] [--mode distilled] [--rounds 3]
+
+A whole-body performer's features instead, side by side in one run, alternating: a stream per limb (each
+its voter's selection, as the live loop computed them before one stream took every limb) against one
+`FeatureStream` of every limb (a selection per limb, what the live loop computes now), on the recording's
+normalised model frames of the four limbs, with `config.yaml`'s models for `--mode`; both give the same bits.
 """
 
 from __future__ import annotations
@@ -42,12 +49,65 @@ def time_stream(points: np.ndarray, select) -> tuple[np.ndarray, np.ndarray]:
     return np.array(wall[200:]) * 1e3, np.array(cpu[200:]) * 1e3
 
 
+def limbs(args) -> None:
+    """A stream per limb against one stream of every limb, on a recording's four limbs, alternating rounds."""
+    from livelaban.drivers.base import open_driver
+
+    from livelaban.capture.limbs import LIMBS
+    from livelaban.config import Config, replace_in
+    from livelaban.wiring import chain_factory, load_models
+
+    cfg = replace_in(replace_in(Config(), "model.mode", args.mode), "markers.limbs", list(LIMBS))
+    with open_driver(f"replay:{args.file}?speed=0") as driver:
+        frames = list(driver)
+        info = next(iter(driver.streams.values()))
+    chain = chain_factory(cfg, load_models(cfg))(info)
+    points = np.array([p for f in frames for _, p in chain.limbs.process((f.t_s, f.positions))])
+    one = chain.segmenter.features
+    selects = _selections(chain)
+    own = [F.FeatureStream(select=s, min_len=one.min_len, max_len=one.max_len) for s in selects]
+    print(f"{args.file}: {len(points)} model frames of {', '.join(chain.limbs.names)}; model.mode {args.mode}; "
+          f"features per limb {[len(s) for s in selects]}, {one.plan.n_sel} in all; {one.min_len}..{one.max_len}")
+    for rnd in range(args.rounds):
+        for label, push in (("a stream per limb", lambda p: [s.push(p[i]) for i, s in enumerate(own)]),
+                            ("one stream of every limb", one.push)):
+            for s in (*own, one):
+                s.reset()
+            wall, cpu = [], []
+            for p in points:
+                t0, c0 = time.perf_counter(), time.process_time()
+                push(p)
+                wall.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
+            w, c = np.array(wall[200:]) * 1e3, np.array(cpu[200:]) * 1e3
+            print(f"round {rnd + 1}, {label:>24}: wall p50 {np.median(w):.3f} p99 {np.percentile(w, 99):.3f} "
+                  f"mean {w.mean():.3f} ms, CPU mean {c.mean():.3f} ms per model frame")
+
+
+def _selections(chain) -> list[np.ndarray]:
+    """Each voter's feature selection, as the wiring gives it (the vote model's, then the rater's others)."""
+    from livelaban.segment.rater import shared_selection
+
+    out = []
+    for v in chain.segmenter.voters:
+        vote = v.scorer.model.feature_index
+        out.append(vote if v.rater is None else shared_selection(vote, v.rater.scorer.model.feature_index)[0])
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--n-select", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--limbs", action="store_true", help="a whole-body performer: a stream per limb against one")
+    ap.add_argument("--file", default="../shared/data/cmu86/86_01.amc", help="--limbs: the recording")
+    ap.add_argument("--mode", choices=["ensemble", "distilled"], default="distilled", help="--limbs: model.mode")
+    ap.add_argument("--rounds", type=int, default=3, help="--limbs: rounds of each, alternating")
     args = ap.parse_args()
+    if args.limbs:
+        limbs(args)
+        return
     points = motion(args.frames, args.seed)
     sel = np.sort(np.random.default_rng(args.seed).choice(F.N_FEATURES, args.n_select, replace=False))
     from livelaban.effort.model import EffortModel

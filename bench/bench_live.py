@@ -118,11 +118,11 @@ def main(argv: list[str] | None = None) -> int:
     t_feat, t_score, t_rest = [], [], []
     for k, p in enumerate(pts):
         t0 = time.perf_counter()
-        out = seg.features.push(p)
+        out = seg.features.push(p[None])  # the segmenter's one stream, of its one limb
         t1 = time.perf_counter()
         if out is None:
             continue
-        scored = seg.scorer.score(*out)
+        scored = seg.scorer.score(out[0], out[1][0])
         t2 = time.perf_counter()
         t_feat.append((t1 - t0) * 1e3)
         t_score.append((t2 - t1) * 1e3)

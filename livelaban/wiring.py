@@ -91,8 +91,8 @@ def as_models(model) -> dict:
 
 
 def _voter(cfg: Config, model, limb: str, rating_model=None):
-    """A limb's voter: its feature stream and its scorer with `model`, and with a `rating_model` its rater."""
-    from livelaban.effort.features import FeatureStream
+    """A limb's voter, its scorer with `model` and with a `rating_model` its rater, and the features its rows
+    hold (the vote model's, then those of the rating model that the vote model does not read)."""
     from livelaban.segment.rater import Rater, shared_selection
     from livelaban.segment.scorer import IncrementalScorer
     from livelaban.segment.segmenter import Voter
@@ -106,29 +106,29 @@ def _voter(cfg: Config, model, limb: str, rating_model=None):
         select, columns = shared_selection(model.feature_index, rating_model.feature_index)
         rater = Rater.of(IncrementalScorer(model=rating_model, min_len=sc.min_len, max_len=sc.max_len),
                          scorer, columns, len(model.feature_index))
-    features = FeatureStream(
-        select=select,
-        min_len=scorer.feature_min_len,
-        max_len=scorer.feature_max_len,
-        fps=cfg.resample.rate_hz,
-    )
-    return Voter(limb, features, scorer, cfg.markers.weight(limb), sc.min_extent, rater)
+    return Voter(limb, scorer, cfg.markers.weight(limb), sc.min_extent, rater), select
 
 
 def build_segmenter(cfg: Config, model, *, performer: str = "0", keep_trace: bool = False,
                     limbs: tuple[str, ...] = ("right_arm",)):
     """The segmenter of one performer: a voter per limb in `limbs`, each with its kind's model of `model`
-    (`as_models`), and the arms with the rating model when `model` has one ("rating")."""
+    (`as_models`), and the arms with the rating model when `model` has one ("rating"); one feature stream
+    computes every limb's features."""
     from livelaban.capture.limbs import split_limb
+    from livelaban.effort.features import FeatureStream
     from livelaban.segment.peaks import make_pickers
     from livelaban.segment.segmenter import Segmenter
 
     models = as_models(model)
-    voters = [_voter(cfg, models[kind], limb, models.get("rating") if kind == "arm" else None)
-              for limb, kind in ((limb, split_limb(limb)[1]) for limb in limbs)]
+    voters, selects = zip(*(_voter(cfg, models[kind], limb, models.get("rating") if kind == "arm" else None)
+                            for limb, kind in ((limb, split_limb(limb)[1]) for limb in limbs)))
+    first = voters[0].scorer
+    features = FeatureStream(select=list(selects), min_len=first.feature_min_len, max_len=first.feature_max_len,
+                             fps=cfg.resample.rate_hz)
     picker, provisional = make_pickers(cfg.peaks)
     return Segmenter(
         voters=voters,
+        features=features,
         picker=picker,
         provisional_picker=provisional,
         rate_hz=cfg.resample.rate_hz,

@@ -210,6 +210,36 @@ def test_stream_rebase_keeps_results(synthetic):
     assert n_checked >= 25
 
 
+def test_one_stream_of_several_limbs_gives_each_limb_its_own_streams_bits(cmu, tennis, synthetic):
+    """Limbs' features computed together (one stream, a selection per limb) are bit for bit those of a stream
+    per limb, with a limb occluded for a second while the others go on, and another occluded from the start."""
+    n = 400
+    limbs = np.stack([cmu[:n], tennis[:n], synthetic[:n], cmu[100 : 100 + n]], axis=1).copy()
+    limbs[150:180, 1] = np.nan  # one limb occluded for a second
+    limbs[:40, 3, 0] = np.nan  # one whose wrist appears late
+    rng = np.random.default_rng(8)
+    selects = [rng.choice(F.N_FEATURES, k, replace=False) for k in (300, 300, 40, 1)]
+    selects[1] = selects[0]  # two limbs of one kind read the same features
+    one = F.FeatureStream(select=selects, min_len=20, max_len=100)
+    own = [F.FeatureStream(select=sel, min_len=20, max_len=100) for sel in selects]
+    n_rows = np.zeros(4, dtype=int)
+    for frame in limbs:
+        got, want = one.push(frame), [s.push(frame[i]) for i, s in enumerate(own)]
+        if got is None:
+            assert all(w is None for w in want)
+            continue
+        assert len(got[1]) == 4
+        for i, (e, rows) in enumerate(want):
+            assert got[0] == e and got[1][i].shape == rows.shape == (81, len(selects[i]))
+            assert got[1][i].tobytes() == rows.tobytes()
+            n_rows[i] += int(np.isfinite(rows).all(axis=1).sum())
+    assert n_rows[0] > 15_000 and n_rows[3] > 15_000
+    assert n_rows[1] < n_rows[0] - 3_000  # the occluded limb stopped, and went on again
+    with pytest.raises(BadFrame, match=r"\[4, 5, 3\]"):
+        one.push(limbs[0, :3])
+    assert F.FeatureStream(select=[3, 4]).push(limbs[0, 0]) is None  # a list of indices: one limb's selection
+
+
 def test_stream_pickles_mid_stream(synthetic):
     fs = F.FeatureStream(select=np.arange(0, F.N_FEATURES, 3))
     for frame in synthetic[:150]:

@@ -63,14 +63,15 @@ def test_the_shipped_rating_model_is_a_distilled_arm_model_of_other_features(vot
 def test_the_shared_stream_gives_each_model_its_own_rows(votes, rater, points):
     """One stream of both selections, against a stream of each model's own: the same numbers."""
     cfg = Config()
-    voter = _voter(cfg, votes, "right_arm", rater)
+    voter, select = _voter(cfg, votes, "right_arm", rater)
     sc_v = IncrementalScorer(model=votes)
     sc_r = IncrementalScorer(model=rater)
     own_v = FeatureStream(select=votes.feature_index, min_len=sc_v.feature_min_len, max_len=sc_v.feature_max_len)
     own_r = FeatureStream(select=rater.feature_index, min_len=sc_r.feature_min_len, max_len=sc_r.feature_max_len)
+    shared = FeatureStream(select=select, min_len=sc_v.feature_min_len, max_len=sc_v.feature_max_len)
     compared = 0
     for p in points[:240]:
-        for (end, rows), (ev, rv), (er, rr) in zip(voter.features.process(p), own_v.process(p), own_r.process(p)):
+        for (end, rows), (ev, rv), (er, rr) in zip(shared.process(p), own_v.process(p), own_r.process(p)):
             assert end == ev == er
             np.testing.assert_allclose(voter.rater.vote_rows(rows), rv, rtol=1e-5, atol=1e-6, equal_nan=True)
             mine = rows[voter.rater.first_row : voter.rater.first_row + sc_r.n_lengths][:, voter.rater.columns]

@@ -63,9 +63,10 @@ def series_names() -> tuple[str, ...]:
 
 
 def _coeffs(fps: float) -> np.ndarray:
-    """SG dot-product coefficients [tap, derivative 1..3] (oldest tap first), shaped to broadcast on [3, m, 5, 3]."""
+    """SG dot-product coefficients [tap, derivative 1..3] (oldest tap first), shaped to broadcast on
+    [3, m, B, 5, 3]."""
     c = [savgol_coeffs(SG_WINDOW, SG_ORDER, deriv=d, delta=1.0 / fps, pos=SG_HALF, use="dot") for d in (1, 2, 3)]
-    return np.array(c).T[:, :, None, None, None]
+    return np.array(c).T[:, :, None, None, None, None]
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
@@ -94,16 +95,21 @@ def _block_columns() -> np.ndarray:
 
 
 def _rows(p: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
-    """Rows for frames BACK-1 .. m-LAG-1 of a window `p` [m, 5, 3] float64 (m >= SUPPORT).
+    """Rows for frames BACK-1 .. m-LAG-1 of a window `p` [m, 5, 3] float64 (m >= SUPPORT), or of several
+    limbs' windows at once, `p` [m, B, 5, 3] -> [n, B, N_COLS].
 
-    Elementwise operations only, in a fixed order, so any window gives the same bits for the same frame.
+    Elementwise operations only, in a fixed order, so any window gives the same bits for the same frame, and
+    a limb's rows are the same bits alone or among others.
     """
-    m = p.shape[0]
+    one = p.ndim == 3
+    if one:
+        p = p[:, None]
+    m, n_b = p.shape[0], p.shape[1]
     n_sg = m - SG_WINDOW + 1  # SG outputs for frames SG_HALF .. m - SG_HALF - 1
     acc = coeffs[0] * p[0:n_sg]
     for i in range(1, SG_WINDOW):
         acc = acc + coeffs[i] * p[i : i + n_sg]
-    v, a, j = acc  # [n_sg, 5, 3] each, frame f = SG_HALF + index
+    v, a, j = acc  # [n_sg, B, 5, 3] each, frame f = SG_HALF + index
     speed = _norm(v)
     damp = speed * speed + V_EPS * V_EPS
     a_tan = _dot(v, a) / np.sqrt(damp)
@@ -111,8 +117,8 @@ def _rows(p: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
     zc = ((a_tan[1:] < 0) != (a_tan[:-1] < 0)) & (np.abs(a_tan[1:] - a_tan[:-1]) > ZC_EPS)
     n_out = m - SUPPORT + 1
     t0 = BACK - 1  # first output frame in window coordinates
-    zw = zc[:, _WRIST]
-    zmask = np.zeros(n_out, dtype=bool)
+    zw = zc[..., _WRIST]
+    zmask = np.zeros((n_out, n_b), dtype=bool)
     for d in range(-ZC_RADIUS, ZC_RADIUS + 1):  # the wrist's crossings at t - 2 .. t + 2 of each output frame t
         i0 = t0 + d - (SG_HALF + 1)
         zmask |= zw[i0 : i0 + n_out]
@@ -124,7 +130,7 @@ def _rows(p: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
     pos = p[t0 : t0 + n_out]
     # Per point: displacement, velocity, acceleration (norm, x, y, z), zero crossing, distances from the
     # sternum and the shoulder, curvature, torsion.
-    block = np.empty((n_out, N_POINTS, 17))
+    block = np.empty((n_out, n_b, N_POINTS, 17))
     disp = np.subtract(pos, p[t0 - 1 : t0 - 1 + n_out], out=block[..., 1:4])
     block[..., 0] = _norm(disp)
     block[..., 4] = speed
@@ -132,15 +138,15 @@ def _rows(p: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
     block[..., 8] = _norm(a)
     block[..., 9:12] = a
     block[..., 12] = zc[t0 - (SG_HALF + 1) : t0 - (SG_HALF + 1) + n_out]
-    block[..., 13:15] = _norm(pos[:, :, None] - pos[:, None, [_STERNUM, _SHOULDER]])
+    block[..., 13:15] = _norm(pos[..., :, None, :] - pos[..., None, [_STERNUM, _SHOULDER], :])
     np.minimum(va_norm / (damp * np.sqrt(damp)), CURVATURE_MAX, out=block[..., 15])
     torsion = np.maximum(_dot(va, j) / (va_norm * va_norm + C_EPS * C_EPS), -TORSION_MAX, out=block[..., 16])
     np.minimum(torsion, TORSION_MAX, out=torsion)  # a clip, without np.clip's Python overhead
-    out = np.empty((n_out, N_COLS))
-    np.take(block.reshape(n_out, -1), _BLOCK_COLUMNS, axis=1, out=out[:, :N_SERIES])
-    out[:, N_SERIES:-1] = pos.reshape(n_out, 3 * N_POINTS)
-    out[:, -1] = zmask
-    return out
+    out = np.empty((n_out, n_b, N_COLS))
+    np.take(block.reshape(n_out, n_b, -1), _BLOCK_COLUMNS, axis=2, out=out[..., :N_SERIES])
+    out[..., N_SERIES:-1] = pos.reshape(n_out, n_b, 3 * N_POINTS)
+    out[..., -1] = zmask
+    return out[:, 0] if one else out
 
 
 _BLOCK_COLUMNS = _block_columns()
@@ -186,6 +192,9 @@ def series(points: np.ndarray, *, fps: float = 30.0) -> np.ndarray:
 class Kinematics:
     """Causal per-frame series. Feed one frame of points, get the row of the frame `lag` frames back.
 
+    `limbs`: None takes points [5, 3] and gives rows [N_COLS]; B takes B limbs' points [B, 5, 3] at once and
+    gives rows [B, N_COLS], each limb's the bits it has alone (a limb whose window holds a NaN gets a NaN row).
+
     Examples:
         >>> import numpy as np
         >>> k = Kinematics()
@@ -194,17 +203,23 @@ class Kinematics:
         ([], 0, 1, True)
     """
 
-    def __init__(self, *, fps: float = 30.0) -> None:
+    def __init__(self, *, fps: float = 30.0, limbs: int | None = None) -> None:
         self.fps = _check_fps(fps)
+        if limbs is not None and not (isinstance(limbs, (int, np.integer)) and limbs >= 1):
+            raise LivelabanError(f"limbs must be None or an integer >= 1, got {limbs!r}")
+        self.limbs = limbs
+        self._shape = (N_POINTS, 3) if limbs is None else (int(limbs), N_POINTS, 3)
         self.lag = LAG
         self._coeffs = _coeffs(self.fps)
         self.reset()
 
     def reset(self) -> None:
-        self._win = np.full((SUPPORT, N_POINTS, 3), np.nan)  # [oldest .. newest] input frames
+        n_b = 1 if self.limbs is None else self.limbs
+        self._win = np.full((SUPPORT, n_b, N_POINTS, 3), np.nan)  # [oldest .. newest] input frames
         self._n_in = 0
-        self._last_bad = -1  # the newest input frame holding a NaN (those before the first count as NaN)
-        self._nan_row = np.full(N_COLS, np.nan)
+        # per limb, the newest input frame holding a NaN (those before the first count as NaN)
+        self._last_bad = np.full(n_b, -1, dtype=np.int64)
+        self._nan_row = np.full(self._shape[:-2] + (N_COLS,), np.nan)
 
     def process(self, points: np.ndarray, /) -> list[tuple[int, np.ndarray]]:
         """The stage: `[self.push(points)]`, or `[]` while the first `lag` frames fill the window."""
@@ -216,22 +231,28 @@ class Kinematics:
         return []
 
     def push(self, points: np.ndarray) -> tuple[int, np.ndarray] | None:
-        """Push one frame [5, 3]; return (frame index, row [N_COLS]) of frame n_in - 1 - lag, or None."""
-        if not isinstance(points, np.ndarray) or points.shape != (N_POINTS, 3):
+        """Push one frame [5, 3] ([B, 5, 3]); return (frame index, row [N_COLS] ([B, N_COLS])) of frame
+        n_in - 1 - lag, or None."""
+        if not isinstance(points, np.ndarray) or points.shape != self._shape:
             shape = getattr(points, "shape", None)
-            raise BadFrame(f"frame {self._n_in}: points must be [{N_POINTS}, 3], got {shape!r}")
-        if not np.isfinite(points).all():
+            raise BadFrame(f"frame {self._n_in}: points must be {list(self._shape)}, got {shape!r}")
+        finite = np.isfinite(points)
+        if not finite.all():
             if np.isinf(points).any():
                 raise BadFrame(f"frame {self._n_in}: points hold infinite values")
-            self._last_bad = self._n_in
+            self._last_bad[~finite.reshape(-1, 3 * N_POINTS).all(axis=1)] = self._n_in
         self._win[:-1] = self._win[1:]
-        self._win[-1] = points
+        self._win[-1] = points.reshape(self._win.shape[1:])
         self._n_in += 1
         t = self._n_in - 1 - LAG
         if t < 0:
             return None
-        if self._n_in - 1 - self._last_bad < SUPPORT:  # a NaN among the window's frames
+        bad = self._n_in - 1 - self._last_bad < SUPPORT  # a NaN among the limb's window's frames
+        if bad.all():
             return t, self._nan_row.copy()
-        return t, _rows(self._win, self._coeffs)[0]
+        rows = _rows(self._win, self._coeffs)[0]  # [B, N_COLS]
+        if bad.any():
+            rows[bad] = np.nan
+        return t, rows[0] if self.limbs is None else rows
 
     __call__ = push

@@ -2,13 +2,15 @@
 
 It chains the stages of DESIGN.md and nothing else::
 
-    limb 1 points ─ FeatureStream ─ IncrementalScorer ─┐ (× weight 1)
-    limb 2 points ─ FeatureStream ─ IncrementalScorer ─┤ (× weight 2)   one histogram pair per performer:
-    ...                                                ├─ BoundaryHistogram (all votes) ── picker ── final
-                                                       └─ BoundaryHistogram (end votes) ── picker ── provisional
+                    ┌─ limb 1 rows ─ IncrementalScorer ─┐ (× weight 1)
+    limbs' points ─ FeatureStream ─ limb 2 rows ─ IncrementalScorer ─┤ (× weight 2)   one histogram pair:
+                    └─ ...                              ├─ BoundaryHistogram (all votes) ── picker ── final
+                                                        └─ BoundaryHistogram (end votes) ── picker ── provisional
 
-Every limb the stream has is a `Voter`: its own feature stream and scorer (with the net of its kind), its
-votes weighted by the limb's weight and summed into the performer's one pair of histograms. The limbs move
+Every limb the stream has is a `Voter`: its scorer (with the net of its kind), its votes weighted by the
+limb's weight and summed into the performer's one pair of histograms. One feature stream computes every
+limb's features together (each limb its own selection, `FeatureStream` with a list of selections: the same
+numbers as a stream per limb, computed in one pass over all limbs). The limbs move
 in lockstep (one model frame gives every limb the same new segment end), so a bin is final for all of them
 at once. A limb whose points are NaN (occluded for longer than the resampler bridges) has its segments
 skipped by its scorer: it stops voting, and votes again once its features are valid. A `Segment` event's
@@ -71,7 +73,8 @@ def at_rest(extent: float, min_extent: float) -> bool:
 
 @dataclass(frozen=True, eq=False)
 class Voter:
-    """One limb's feature stream and scorer; its votes weigh `weight` times their own weight.
+    """One limb's scorer of the rows the segmenter's feature stream gives it; its votes weigh `weight` times
+    their own weight.
 
     `min_extent` (limb lengths, the normalised unit): the segments ending at e vote only if the limb's distal
     point (wrist, ankle) spans at least this much (the diagonal of its bounding box) over the frames they can
@@ -80,12 +83,11 @@ class Voter:
     properly classified segment votes (the paper, which watched one moving arm).
 
     `rater`: a second model that rates the limb's segments for their Effort (`livelaban.segment.rater`); the
-    features then hold both models' columns, and the limb's Effort is the rater's. None: the vote model rates
-    (the paper).
+    limb's rows then hold both models' columns, and the limb's Effort is the rater's. None: the vote model
+    rates (the paper).
     """
 
     name: str
-    features: Stage[np.ndarray, tuple[int, np.ndarray]]
     scorer: IncrementalScorer
     weight: float = 1.0
     min_extent: float = 0.0
@@ -99,10 +101,12 @@ class Segmenter:
 
     Args:
         voters: one `Voter` per limb, in the order of the rows of the points `process` takes. Every voter's
-            scorer must share `max_len` and `max_shift`, and every feature stream its `lag`.
-        features, scorer: instead of `voters`, one limb: a feature stream stage (`Stage[points, (end, rows)]`)
-            configured for the scorer's feature lengths (`scorer.feature_min_len .. scorer.feature_max_len`),
-            and its `IncrementalScorer`.
+            scorer must share `max_len` and `max_shift`.
+        features: the feature stream of the voters' limbs, `Stage[points [L, 5, 3], (end, [rows of each
+            limb])]` (`FeatureStream(select=[selection of each limb])`), for the scorers' feature lengths
+            (`scorer.feature_min_len .. scorer.feature_max_len`).
+        scorer: instead of `voters`, one limb: its `IncrementalScorer`, and `features` its feature stream
+            (`Stage[points [5, 3], (end, rows)]`, `FeatureStream(select=selection)`).
         picker, provisional_picker: peak pickers (`livelaban.stage.Picker`); the second runs on the
             end-vote histogram and may be None.
         rate_hz: the model rate, to give events their time; `time_origin_s` is the time of model frame 0.
@@ -115,8 +119,7 @@ class Segmenter:
             with the session, so live runs leave it off).
     """
 
-    def __init__(self, *, voters: Sequence[Voter] | None = None,
-                 features: Stage[np.ndarray, tuple[int, np.ndarray]] | None = None,
+    def __init__(self, *, voters: Sequence[Voter] | None = None, features: Stage | None = None,
                  scorer: IncrementalScorer | None = None,
                  picker: Picker, provisional_picker: Picker | None = None,
                  rate_hz: float = ResampleConfig.rate_hz, time_origin_s: float = 0.0, match_tol: int = 10,
@@ -125,11 +128,13 @@ class Segmenter:
         check_number("rate_hz", rate_hz, low=0.0, strict_low=True)
         self.start_weight = check_number("start_weight", start_weight, low=0.0)
         check_int("match_tol", match_tol, low=0)
+        if features is None or (voters is None and scorer is None):
+            raise ConfigError("Segmenter needs a feature stream, and voters or a scorer")
+        self._one = voters is None  # one limb: its stream gives (end, rows), not (end, [rows])
         if voters is None:
-            if features is None or scorer is None:
-                raise ConfigError("Segmenter needs voters, or a feature stream and a scorer")
-            voters = [Voter("limb", features, scorer)]
+            voters = [Voter("limb", scorer)]
         self.voters = tuple(voters)
+        self.features = features
         self._check_voters()
         self._total_weight = sum(v.weight for v in self.voters)
         scorer = self.voters[0].scorer
@@ -142,7 +147,7 @@ class Segmenter:
         self.end_bin_lag = m
         cap = max(512, 2 * (self.final_bin_lag + 1))
         self._hist_capacity = cap
-        feature_lag = int(getattr(self.voters[0].features, "lag", 0))
+        feature_lag = int(getattr(features, "lag", 0))
         self._ahead = int(getattr(picker, "ahead", 0)) if callable(getattr(picker, "look_ahead", None)) else 0
         # a picker that reports a boundary `shift` frames after its peak bin decides it `shift` frames sooner
         # after the frame it reports
@@ -161,15 +166,10 @@ class Segmenter:
         for v in self.voters:
             check_number(f"weight of {v.name}", v.weight, low=0.0)
             same = (v.scorer.max_len == first.scorer.max_len and v.scorer.max_shift == first.scorer.max_shift
-                    and int(getattr(v.features, "lag", 0)) == int(getattr(first.features, "lag", 0)))
+                    and v.scorer.n_lengths == first.scorer.n_lengths)
             if not same:
-                raise ConfigError(f"limb {v.name}: its scorer's max_len / max_shift or its features' lag differ "
-                                  f"from {first.name}'s: the limbs must vote on the same frames")
-
-    @property
-    def features(self) -> Stage[np.ndarray, tuple[int, np.ndarray]]:
-        """The first limb's feature stream."""
-        return self.voters[0].features
+                raise ConfigError(f"limb {v.name}: its scorer's lengths or boundary shifts differ from "
+                                  f"{first.name}'s: the limbs must vote on the same frames")
 
     @property
     def scorer(self) -> IncrementalScorer:
@@ -177,8 +177,8 @@ class Segmenter:
         return self.voters[0].scorer
 
     def reset(self) -> None:
+        self.features.reset()
         for v in self.voters:
-            v.features.reset()
             v.scorer.reset()
             if v.rater is not None:
                 v.rater.reset()
@@ -230,11 +230,8 @@ class Segmenter:
         self._frame = frame
         self._distal[:, frame % self._distal.shape[1]] = points[:, 0]
         events: list[Event] = []
-        outs = [v.features.process(points[i]) for i, v in enumerate(self.voters)]
-        if any(len(out) != len(outs[0]) for out in outs):
-            raise InvariantError(f"model frame {frame}: the limbs' feature streams are out of step")
-        for j, (end, _) in enumerate(outs[0]):
-            events += self._rated(frame, end, [out[j][1] for out in outs])
+        for end, rows in self.features.process(points[0] if self._one else points):
+            events += self._rated(frame, end, [rows] if self._one else rows)
         return events
 
     def _rated(self, frame: int, end: int, rows: list[np.ndarray]) -> list[Event]:
