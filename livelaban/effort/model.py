@@ -218,6 +218,8 @@ class EffortModel:
         self._first, self._second = first, second
         self._no_x = np.zeros((0, n_feat), np.float32)  # the unused input of each half: zero rows, no work
         self._no_g = np.zeros((0, n_var, self.n_prepared), np.float32)
+        self._bound: dict = {}  # (output address, shape) -> (IO binding, its input buffer), `_binding`
+        self._inputs: dict = {}  # rows M -> the input buffer [M, F] the bindings read
 
     def _check_features(self) -> None:
         from livelaban.effort.features import feature_names
@@ -279,12 +281,30 @@ class EffortModel:
         shape = (len(rows), self.n_variants, self.n_prepared) if self.per_variant else (len(rows), self.n_prepared)
         if out.dtype != np.float32 or out.shape != shape or not out.flags.c_contiguous:
             raise ModelError(f"prepare(out=) wants a C-contiguous float32 {list(shape)}, got {out.dtype} {out.shape}")
-        io = self._sess.io_binding()
-        io.bind_cpu_input("X", rows)
-        io.bind_cpu_input(self._second, self._no_g)
-        io.bind_output(self._first, "cpu", 0, np.float32, list(shape), out.ctypes.data)
+        io, x = self._binding(out, shape)
+        np.copyto(x, rows)
         self._sess.run_with_iobinding(io)
         return out
+
+    _BINDINGS = 64  # bound outputs kept (a scorer's cache slots, per scorer that shares the model)
+
+    def _binding(self, out: np.ndarray, shape: tuple[int, ...]):
+        """The IO binding that writes into `out` (kept per output address and shape: building a binding costs
+        more than the model's first layer on a frame's rows), and the input buffer it reads [M, F]."""
+        key = (out.ctypes.data, shape)
+        bound = self._bound.get(key)
+        if bound is None:
+            x = self._inputs.get(shape[0])
+            if x is None:
+                x = self._inputs[shape[0]] = np.zeros((shape[0], len(self.feature_names)), np.float32)
+            if len(self._bound) >= self._BINDINGS:
+                self._bound.clear()
+            io = self._sess.io_binding()
+            io.bind_cpu_input("X", x)
+            io.bind_cpu_input(self._second, self._no_g)
+            io.bind_output(self._first, "cpu", 0, np.float32, list(shape), out.ctypes.data)
+            bound = self._bound[key] = (io, x)
+        return bound
 
     def rate_prepared(self, g: np.ndarray) -> np.ndarray:
         """Summed ratings [B, 4, 3] float32 from the gathered prepared rows `g` [B, N, K] of B segments."""

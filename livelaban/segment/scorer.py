@@ -35,14 +35,22 @@ class ScoredFrame:
     """What one feature frame produced.
 
     `end` is the segment end e0 that was rated; `starts` the starts s of the rated segments (ascending);
-    `ratings` their mean variant ratings `[n, 4, 3]`; `votes` the (frame, weight) votes they cast.
+    `ratings` their mean variant ratings `[n, 4, 3]`; `weights` their vote weights `[n]` (0: no vote); `votes`
+    the (frame, weight) votes they cast: at each voting segment's start, then at `end` for each.
     """
 
     end: int
     starts: np.ndarray
     ratings: np.ndarray
-    votes: list[tuple[int, float]]
+    weights: np.ndarray
     n_skipped: int
+
+    @property
+    def votes(self) -> list[tuple[int, float]]:
+        w = self.weights
+        voted = w > 0
+        return ([(int(s), float(x)) for s, x in zip(self.starts[voted], w[voted])]
+                + [(self.end, float(x)) for x in w[voted]])
 
 
 def classify(ratings: np.ndarray, *, vote: str, confidence: float) -> np.ndarray:
@@ -186,23 +194,21 @@ class IncrementalScorer:
         e0 = end - self.max_shift
         empty = np.empty(0, dtype=np.int64)
         if self._held < self.n_ends:
-            return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), [], 0)
+            return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), np.empty(0), 0)
         idx = self._gather[e0 % self.n_ends]
         ok = self._valid[self._rows[e0 % self.n_ends]].all(axis=1) & (e0 + self._offsets - self.max_shift >= 0)
         n_skip = int(self.n_segments - ok.sum())
         self.n_skipped += n_skip
         if not ok.any():
-            return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), [], n_skip)
+            return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), np.empty(0), n_skip)
         assert self._flat is not None  # allocated with the cache on the first frame
         X = np.take(self._flat, idx[ok], axis=0)  # [B, N, K] prepared rows (or [B, N, F] feature rows)
         rated = self.model.rate_prepared(X) if self.prepares else self.model.rate(X)
         ratings = np.asarray(rated, dtype=np.float32) / np.float32(len(self.shifts))
         starts = (e0 + self._offsets[ok]).astype(np.int64)
         weights = classify(ratings, vote=self.vote, confidence=self.confidence)
-        votes = [(int(s), float(w)) for s, w in zip(starts, weights) if w > 0]
-        votes += [(e0, float(w)) for w in weights if w > 0]
         self.n_rated += len(starts)
-        return ScoredFrame(e0, starts, ratings, votes, n_skip)
+        return ScoredFrame(e0, starts, ratings, weights, n_skip)
 
 
 def _prepares(model) -> bool:

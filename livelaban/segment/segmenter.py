@@ -191,6 +191,7 @@ class Segmenter:
         # every limb's distal point of the newest frames, by frame % capacity, for `Voter.min_extent`
         self._distal = np.full((len(self.voters), self._hist_capacity, 3), np.nan)
         self._flushed = False  # flush() ends the stream: every bin is final after it
+        self._rest: dict = {}  # (limb, end, shift) -> at rest, for the frame being rated (`_resting`)
         self._last_end: int | None = None  # newest feature end frame seen
         self._pending: dict[int, Boundary] = {}  # provisional boundaries awaiting a final decision
         self._last_final: int | None = None
@@ -236,6 +237,7 @@ class Segmenter:
 
     def _rated(self, frame: int, end: int, rows: list[np.ndarray]) -> list[Event]:
         self._last_end = end
+        self._rest.clear()
         events: list[Event] = []
         for i, (voter, limb_rows) in enumerate(zip(self.voters, rows)):
             if voter.rater is None:
@@ -255,24 +257,27 @@ class Segmenter:
         can read with boundary shifts of ±m: [end - max_len - m, end + m] (all in by now)."""
         if voter.min_extent <= 0.0:
             return False
-        cap = self._distal.shape[1]
-        frames = np.arange(max(end - self.scorer.max_len - m, 0), end + m + 1) % cap
-        return at_rest(distal_extent(self._distal[i, frames]), voter.min_extent)
+        key = (i, end, m)  # a rated limb asks twice for the same frames when its two models' shifts are equal
+        if key not in self._rest:
+            cap = self._distal.shape[1]
+            frames = np.arange(max(end - self.scorer.max_len - m, 0), end + m + 1) % cap
+            self._rest[key] = at_rest(distal_extent(self._distal[i, frames]), voter.min_extent)
+        return self._rest[key]
 
     def _vote(self, i: int, voter: Voter, scored: ScoredFrame, *, rates: bool = True) -> None:
         """Add one limb's votes (times its weight) to the histograms and keep its ratings (`rates`)."""
         if len(scored.starts) and self._resting(i, voter, scored.end, voter.scorer.max_shift):
             return  # the limb was at rest over every frame these segments can read: no vote, no Effort
-        votes = scored.votes
-        if votes:
-            frames = np.fromiter((v[0] for v in votes), np.int64, len(votes))
-            weights = np.fromiter((v[1] for v in votes), np.float64, len(votes))
+        voted = scored.weights > 0
+        if voted.any():
+            weights = scored.weights[voted]
             if voter.weight != 1.0:
                 weights = weights * voter.weight
-            is_end = frames == scored.end
-            self.histogram.add_many(frames, np.where(is_end, weights, weights * self.start_weight))
-            if self.provisional_picker is not None and is_end.any():
-                self.end_histogram.add_many(frames[is_end], weights[is_end])
+            # each voting segment votes at its start (times start_weight) and at the end
+            frames = np.concatenate((scored.starts[voted], np.full(weights.size, scored.end, np.int64)))
+            self.histogram.add_many(frames, np.concatenate((weights * self.start_weight, weights)))
+            if self.provisional_picker is not None:
+                self.end_histogram.add_many(frames[weights.size :], weights)
         if rates and len(scored.starts):
             self._keep(scored)
 
