@@ -278,7 +278,7 @@ class FeatureStream:
         shapes = {
             "big": (n_win, nb, self._width), "frame": (nb, self._frame_cols.size),
             "kx": (n_win, nb, self._ngp + self._ngn), "new": (n_win, nb, self._nhp + self._nhn), "mid": (n_l, nb, nh),
-            "gmid": (n_l, nb, self._ngp + self._ngn), "dh": (n_l, nb, self._nu + self._nf + self._nz),
+            "dh": (n_l, nb, self._nu + self._nf + self._nz),
             "k1": (n_l, nb, self._nf), "k1h": (n_l, nb, self._nf), "tmp": (n_l, nb, self._nf),
             "v3": (n_win, nb, 3 * self._ns), "ys": (nb, self._pb_i.size, n_win, n_l), "dkz": (n_win, nb, 3 * self._ne),
             "ye": (nb, self._pbk_i.size + self._pcc_i.size, n_win, n_l), "sel": (self._out_flat.size,),
@@ -348,7 +348,8 @@ class FeatureStream:
         if ns:  # per-start sums and maxima of d(s, e) = d[e - s]: [sum d, sum i d, sum z d, max d, max i d, max z d]
             v3 = buf["v3"]
             assert d is not None  # starts' distances need the points (planned together)
-            v = np.take(d[..., self._ps_i], self._i_rot[r], axis=0, out=v3[..., :ns])
+            v = v3[..., :ns]
+            v[...] = d[self._i_rot[r]][..., self._ps_i]
             np.multiply(self._jrot[r], v, out=v3[..., ns : 2 * ns])
             np.multiply(z0[:, None], v, out=v3[..., 2 * ns :])
             np.add(ha[prv, ..., nhs : nhs + 3 * ns], v3, out=ha[r, ..., nhs : nhs + 3 * ns])
@@ -356,13 +357,13 @@ class FeatureStream:
         nh = ha.shape[3]
         if nh:
             ha[r, r] = 0.0  # the start e itself
-            np.take(ha[r], self._i_back[r], axis=0, out=blk[..., self._o_h : self._o_h + nh])
+            blk[..., self._o_h : self._o_h + nh] = ha[r][self._i_back[r]]
             mid = None
             if self._ncm + self._ncn or ns:
                 mid = np.take(ha.reshape(n_win * n_win, self._nb, nh), self._i_mid[r], axis=0, out=buf["mid"])
             if self._ncm + self._ncn:
                 o, ngp, ncm, ncn = self._o_c, self._ngp, self._ncm, self._ncn
-                g = np.take(big[..., self._o_g : self._o_g + ngp + self._ngn], self._half, axis=0, out=buf["gmid"])
+                g = big[self._half, :, self._o_g : self._o_g + ngp + self._ngn]
                 assert mid is not None
                 np.maximum(g[..., :ncm], mid[..., :ncm], out=blk[..., o : o + ncm])
                 np.minimum(g[..., ngp : ngp + ncn], mid[..., nhp : nhp + ncn], out=blk[..., o + ncm : o + ncm + ncn])
@@ -404,8 +405,7 @@ class FeatureStream:
         rc = e % n_c
         cur = np.add(cr[(e - 1) % n_c], inc, out=cr[rc])
         dl = blk[..., self._o_dl : self._o_dl + nu + nf + nz]
-        np.take(cr, self._i_cl[rc], axis=0, out=dl)
-        np.subtract(cur, dl, out=dl)
+        np.subtract(cur, cr[self._i_cl[rc]], out=dl)
         if not nf:
             return
         buf = self._buf
@@ -419,8 +419,7 @@ class FeatureStream:
         np.subtract(c0l, front, out=back)
         if not self._want_mid:
             return
-        dh = np.take(cr, self._i_ch[rc], axis=0, out=buf["dh"])
-        np.subtract(cur, dh, out=dh)
+        dh = np.subtract(cur, cr[self._i_ch[rc]], out=buf["dh"])
         c0h = dh[..., :nf]
         k1h = np.multiply(t, c0h, out=buf["k1h"])
         np.subtract(k1h, dh[..., nu : nu + nf], out=k1h)
@@ -454,7 +453,7 @@ class FeatureStream:
         np.maximum(rx[..., :nmax], vals[:, :nmax], out=rx[..., :nmax])
         np.minimum(rx[..., nmax:], vals[:, nmax:], out=rx[..., nmax:])
         rx[r] = vals  # the start e itself
-        np.take(rx, self._i_back[r], axis=0, out=blk[..., self._o_sp : self._o_sp + nsp])
+        blk[..., self._o_sp : self._o_sp + nsp] = rx[self._i_back[r]]
 
     def _start_block(self, e, d, blk, mid) -> None:
         """Distances from the start: sums from the per-start table, front and center maxima brute force."""
@@ -495,7 +494,8 @@ class FeatureStream:
         """Distances from the end: cumulative sums and maxima over the window, back and center maxima brute force."""
         ne = self._ne
         dkz = self._buf["dkz"]
-        de = np.take(d, self._pe_i, axis=2, out=dkz[..., :ne])  # d[k] = |p(e - k) - p(e)|
+        de = dkz[..., :ne]
+        de[...] = d[..., self._pe_i]  # d[k] = |p(e - k) - p(e)|
         np.multiply(self._kk, de, out=dkz[..., ne : 2 * ne])
         np.multiply(z[..., None], de, out=dkz[..., 2 * ne :])
         oc, og = self._o_ec, self._o_eg
