@@ -8,8 +8,9 @@ features, plus the batch path's time per segment.
     python bench/bench_features.py --limbs [--file ../shared/data/cmu86/86_01.amc] [--mode distilled] [--rounds 3]
 
 A whole-body performer's features instead, side by side in one run, alternating: a stream per limb (each
-its voter's selection, as the live loop computed them before one stream took every limb) against one
-`FeatureStream` of every limb (a selection per limb, what the live loop computes now), on the recording's
+its voter's selection, as the live loop computed them before one stream took every limb), a stream per limb
+kind (the two arms, the two legs) and one `FeatureStream` of every limb (a selection per limb, what the live
+loop computes now), on the recording's
 normalised model frames of the four limbs, with `config.yaml`'s models for `--mode`; both give the same bits.
 """
 
@@ -66,12 +67,19 @@ def limbs(args) -> None:
     one = chain.segmenter.features
     selects = _selections(chain)
     own = [F.FeatureStream(select=s, min_len=one.min_len, max_len=one.max_len) for s in selects]
+    kinds = [k for k in ("arm", "leg") if any(n.endswith(k) for n in chain.limbs.names)]
+    of_kind = [[i for i, n in enumerate(chain.limbs.names) if n.endswith(k)] for k in kinds]
+    per_kind = [F.FeatureStream(select=[selects[i] for i in ix], min_len=one.min_len, max_len=one.max_len)
+                for ix in of_kind]
     print(f"{args.file}: {len(points)} model frames of {', '.join(chain.limbs.names)}; model.mode {args.mode}; "
           f"features per limb {[len(s) for s in selects]}, {one.plan.n_sel} in all; {one.min_len}..{one.max_len}")
+    for p in points[:300]:  # warm-up: the first streams of a process pay for growing the heap
+        [s.push(p[i]) for i, s in enumerate(own)], [s.push(p[ix]) for ix, s in zip(of_kind, per_kind)], one.push(p)
     for rnd in range(args.rounds):
         for label, push in (("a stream per limb", lambda p: [s.push(p[i]) for i, s in enumerate(own)]),
+                            ("a stream per limb kind", lambda p: [s.push(p[ix]) for ix, s in zip(of_kind, per_kind)]),
                             ("one stream of every limb", one.push)):
-            for s in (*own, one):
+            for s in (*own, *per_kind, one):
                 s.reset()
             wall, cpu = [], []
             for p in points:
