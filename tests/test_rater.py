@@ -122,3 +122,30 @@ def test_the_settings_choose_and_check_the_rating_model(tmp_path):
     models = load_models(ensemble)
     with pytest.raises(ConfigError, match="wider than the vote model's"):
         _voter(ensemble, models["arm"], "right_arm", models["rating"])
+
+
+def test_a_segments_effort_is_the_mean_of_every_rated_candidate_inside_it_whatever_each_limbs_shift(votes, rater):
+    """The arms' raters keep ratings at the newest end, the legs' ensemble 5 frames behind it: the kept
+    entries are not in order of their end frame. A Segment's Effort is the mean over every one inside it."""
+    from livelaban.wiring import build_segmenter
+
+    seg = build_segmenter(Config(), {"arm": votes, "leg": votes, "rating": rater},
+                          limbs=("right_arm", "left_arm", "right_leg", "left_leg"))
+    shifts = [v.rater.scorer.max_shift if v.rater else v.scorer.max_shift for v in seg.voters]
+    assert shifts == [0, 0, 5, 5] and seg._shift_slack == 5
+    rng = np.random.default_rng(4)
+    kept = []
+    for newest in range(100, 400):  # as `_rated` keeps them: per frame, each limb at its own rated end
+        for m in shifts:
+            e = newest - m
+            starts = np.sort(rng.choice(np.arange(e - 100, e - 19), rng.integers(1, 81), replace=False))
+            diff = rng.uniform(-1, 1, (starts.size, 4)).astype(np.float32)
+            seg._ratings.append((e, starts, diff))
+            kept.append((e, starts, diff))
+    for start, end in ((120, 180), (200, 230), (300, 380), (370, 395)):
+        inside = [d[s >= start] for e, s, d in kept if start <= e <= end]
+        want = np.concatenate(inside).astype(np.float64).mean(axis=0)
+        got = seg._segment(start, end, decided_at=end + 110)
+        np.testing.assert_allclose(got.effort, want, rtol=1e-12)
+        assert sum(len(d) for d in inside) > 0
+    assert all(np.isnan(seg._segment(50, 60, decided_at=170).effort))  # nothing rated inside: no Effort

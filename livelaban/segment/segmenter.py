@@ -137,6 +137,8 @@ class Segmenter:
         self.features = features
         self._check_voters()
         self._total_weight = sum(v.weight for v in self.voters)
+        # the most a rated end lags the frame's newest end (the entries of `_ratings` are in order of the latter)
+        self._shift_slack = max(max(v.scorer.max_shift, v.rater.scorer.max_shift if v.rater else 0) for v in self.voters)
         scorer = self.voters[0].scorer
         self.picker, self.provisional_picker = picker, provisional_picker
         self.rate_hz, self.time_origin_s = float(rate_hz), float(time_origin_s)
@@ -367,13 +369,18 @@ class Segmenter:
         return out
 
     def _segment(self, start: int, end: int, decided_at: int) -> Segment:
-        total = np.zeros(4)
-        count = 0
-        for e, starts, diff in self._ratings:
-            if start <= e <= end:
-                inside = starts >= start
-                total += diff[inside].sum(axis=0)
-                count += int(inside.sum())
-        space, time_, weight, flow = (float(x) for x in (total / count if count else np.full(4, np.nan)))
+        inside = []  # the rated segments [s, e] with start <= s, e <= end
+        for e, starts, diff in reversed(self._ratings):
+            if e < start - self._shift_slack:  # so were all before it: kept in order of e, less each model's shift
+                break
+            if e < start:
+                continue
+            if e <= end:
+                keep = starts >= start
+                if keep.any():
+                    inside.append(diff[keep])
+        rows = np.concatenate(inside) if inside else np.empty((0, 4), np.float32)
+        mean = rows.mean(axis=0, dtype=np.float64) if len(rows) else np.full(4, np.nan)
+        space, time_, weight, flow = (float(x) for x in mean)
         effort = (space, time_, weight, flow)
         return Segment(start, end, self._time(start), self._time(end), effort, decided_at, self.performer)
