@@ -166,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"performers per core in real time: {budget_ms / ms.mean():.1f} (by mean), "
           f"{budget_ms / np.percentile(ms, 99):.1f} (by p99)")
     if len(chain.segmenter.voters) > 1:  # issue 13's targets for a whole-body performer
+        print("\nwhere a frame goes (a second run, each stage timed, so slower than the chain above; per model frame)")
+        for label, share_ms in _stage_times(chain_factory(cfg, models)(info), frames).items():
+            print(f"  {label:<34} {share_ms:6.2f} ms")
         per_core = budget_ms / np.percentile(ms, 99)
         print(f"whole body ({len(chain.segmenter.voters)} limbs): p99 <= 6 ms: "
               f"{'met' if np.percentile(ms, 99) <= 6 else 'NOT met'}; offline >= 10x: "
@@ -174,6 +177,48 @@ def main(argv: list[str] | None = None) -> int:
     print(f"targets: p99 <= 10 ms per frame: {'met' if np.percentile(ms, 99) <= 10 else 'NOT met'}; "
           f"offline >= 10x real time: {'met' if duration_s / total_s >= 10 else 'NOT met'}")
     return 0
+
+
+def _stage_times(chain, frames) -> dict[str, float]:
+    """The chain's time per model frame by stage: each stage's calls timed (wrapped on the instance)."""
+    import collections
+    import functools
+
+    spent: collections.Counter = collections.Counter()
+
+    def timed(obj, name: str, label: str) -> None:
+        f = getattr(obj, name)
+
+        @functools.wraps(f)
+        def run(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                spent[label] += time.perf_counter() - t0
+
+        object.__setattr__(obj, name, run)  # scorers and raters are frozen dataclasses or plain objects
+
+    seg = chain.segmenter
+    timed(chain, "process", "whole chain")
+    timed(chain.limbs, "process", "limbs' capture chains")
+    timed(seg, "process", "segmenter")
+    timed(seg.features, "process", "features (every limb)")
+    for v in seg.voters:
+        timed(v.scorer, "score", "vote scorers")
+        if v.rater is not None:
+            timed(v.rater, "score", "raters")
+    for stage, label in ((chain.cloud, "phrase level"), (chain.body, "phrase level"), (chain.phrases, "phrase level")):
+        if stage is not None:
+            timed(stage, "process", label)
+    for f in frames:
+        chain.process(f)
+    n = max(chain.n_model_frames, 1)
+    out = {k: spent[k] / n * 1e3 for k in ("whole chain", "limbs' capture chains", "features (every limb)",
+                                             "vote scorers", "raters", "phrase level")}
+    out["segmenter's rest (votes, pickers)"] = (spent["segmenter"] - spent["features (every limb)"]
+                                               - spent["vote scorers"] - spent["raters"]) / n * 1e3
+    return out
 
 
 if __name__ == "__main__":
