@@ -132,6 +132,7 @@ class Segmenter:
             raise ConfigError("Segmenter needs a feature stream, and voters or a scorer")
         self._one = voters is None  # one limb: its stream gives (end, rows), not (end, [rows])
         if voters is None:
+            assert scorer is not None  # checked above
             voters = [Voter("limb", scorer)]
         self.voters = tuple(voters)
         self.features = features

@@ -7,6 +7,7 @@ same take, frame by frame (`tests/test_features.py`).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -32,6 +33,14 @@ from livelaban.effort.features.catalogue import (
     block_scales,
 )
 from livelaban.errors import LivelabanError
+
+
+def _limb_selections(select) -> list[np.ndarray] | None:
+    """The limbs' selections when `select` is a list of them; None when it is one limb's (None, an array, a
+    list of indices)."""
+    if select is None or isinstance(select, np.ndarray) or not len(select):
+        return None
+    return [np.asarray(s) for s in select] if all(np.ndim(s) == 1 for s in select) else None
 
 
 class FeatureStream:
@@ -68,13 +77,13 @@ class FeatureStream:
         ):
             raise LivelabanError(f"need integers 1 <= min_len <= max_len, got {min_len!r}, {max_len!r}")
         self.min_len, self.max_len = int(min_len), int(max_len)
-        several = not isinstance(select, np.ndarray) and bool(select) and all(np.ndim(s) == 1 for s in select)
-        limbs = len(select) if several else None  # type: ignore[arg-type]
-        if limbs is None:
-            self.plan = _Plan(select)  # in the given order
+        several = _limb_selections(select)
+        limbs = None if several is None else len(several)
+        if several is None:  # one limb's selection, in the given order
+            self.plan = _Plan(None if select is None else np.asarray(select))
             at = [np.arange(self.plan.n_sel)]
         else:  # planned on the union, each limb's features taken from it
-            selects = [_Plan(s).select for s in select]  # type: ignore[union-attr]
+            selects = [_Plan(s).select for s in several]
             self.plan = _Plan(np.unique(np.concatenate(selects)))
             at = [np.searchsorted(self.plan.select, s) for s in selects]
         self.kinematics = kin.Kinematics(fps=fps, limbs=limbs)
@@ -295,7 +304,7 @@ class FeatureStream:
         """The kinematics' last `lag` frames never come out (they need frames after them)."""
         return []
 
-    def push(self, points: np.ndarray) -> tuple[int, np.ndarray] | None:
+    def push(self, points: np.ndarray) -> tuple[int, Any] | None:
         """Push one frame [5, 3]; return (e, features [n_lengths, n_sel] float32) or None while filling. With
         a list of selections, points [B, 5, 3] and (e, [features of limb i, [n_lengths, n_sel_i]])."""
         r = self.kinematics.push(points)
