@@ -13,7 +13,10 @@ run:
   left arm rests and casts no vote), F1 at ±0.5 s against the gesture transitions (the middle of a hold or
   of an overlap), and the boundaries found per true one.
 
-    python bench/flowing_sessions.py [--sessions 3] [--duration-s 75]
+    python bench/flowing_sessions.py [--sessions 3] [--duration-s 75] [--model PATH ...]
+
+`--model PATH` (repeatable) adds an arm ensemble to compare (`model.path` PATH, mode ensemble; a row named
+by its file name after the shipped two), e.g. one trained with `livelaban train --flowing 0.5`.
 """
 
 from __future__ import annotations
@@ -45,9 +48,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sessions", type=int, default=3, help="sessions of each kind (default 3)")
     ap.add_argument("--duration-s", type=float, default=75.0)
+    ap.add_argument("--model", action="append", default=[], metavar="PATH",
+                    help="also an arm ensemble of this file (repeatable)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     configs = {mode: replace_in(Config(), "model.mode", mode) for mode in ("ensemble", "distilled")}
+    for path in args.model:
+        configs[Path(path).name] = replace_in(configs["ensemble"], "model.path", str(path))
     models = {mode: load_models(cfg) for mode, cfg in configs.items()}
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

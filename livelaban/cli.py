@@ -420,6 +420,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "stylise (default: $LIVELABAN_DATA or ../shared/data; --quick uses them only when given)")
     p.add_argument("--no-real", action="store_true",
                    help="stylise synthetic base motions only (not the shipped recipe)")
+    p.add_argument("--flowing", type=float, default=0.0, metavar="SHARE",
+                   help="the share of the arm's mis-cut training sessions that flow without holds (default 0, the "
+                        "shipped vote model; 0.5: the odd ones, as the leg's); an experiment")
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("distill", help="distil the Effort ensemble into one net per factor (model.mode: distilled)")

@@ -60,6 +60,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.rating and args.limb == "leg":
         print("livelaban train: --rating distils an arm model (there is no leg rating model)", file=sys.stderr)
         return 2
+    flowing = args.flowing
+    if not 0.0 <= flowing <= 1.0 or (flowing > 0 and args.limb == "leg"):
+        print(f"livelaban train: --flowing takes the share in [0, 1] of the arm's training sessions that flow, got "
+              f"{flowing:g}{' for the leg (its sessions always alternate)' if args.limb == 'leg' else ''}",
+              file=sys.stderr)
+        return 2
     default = "emote,warp,dynamics" if args.rating else "emote"
     args.methods = _methods("train", default if args.methods is None else args.methods)
     if args.methods is None:
@@ -91,7 +97,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         bar.set_description(stage)
         bar.update(done - bar.n)
 
-    settings = replace(QUICK if args.quick else FULL, methods=args.methods)
+    settings = replace(QUICK if args.quick else FULL, methods=args.methods, arm_flowing=flowing)
     result = train(seed=args.seed, quick=args.quick, progress=progress, limb=args.limb, bases=bases,
                    settings=settings)
     bar.close()

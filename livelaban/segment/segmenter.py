@@ -2,10 +2,10 @@
 
 It chains the stages of DESIGN.md and nothing else::
 
-                    ┌─ limb 1 rows ─ IncrementalScorer ─┐ (× weight 1)
-    limbs' points ─ FeatureStream ─ limb 2 rows ─ IncrementalScorer ─┤ (× weight 2)   one histogram pair:
-                    └─ ...                              ├─ BoundaryHistogram (all votes) ── picker ── final
-                                                        └─ BoundaryHistogram (end votes) ── picker ── provisional
+                                  ┌─ limb 1 rows ─ IncrementalScorer ─┐ (× weight 1)
+    limbs' points ─ FeatureStream ─┼─ limb 2 rows ─ IncrementalScorer ─┤ (× weight 2)   one histogram pair:
+                                  └─ ...                               ├─ BoundaryHistogram (all votes) ── final picker
+                                                                       └─ BoundaryHistogram (end votes) ── provisional
 
 Every limb the stream has is a `Voter`: its scorer (with the net of its kind), its votes weighted by the
 limb's weight and summed into the performer's one pair of histograms. One feature stream computes every

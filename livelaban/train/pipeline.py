@@ -23,10 +23,14 @@ Data decisions (documented in docs/model.md):
   (`livelaban.train.leg_session`: the odd training sessions flow without holds), checks the mis-cut AUC on
   sessions with holds and flowing ones apart, and writes `"limb": "leg"` into the metadata; the arm's path
   and bytes are the shipped model's.
+- `arm_flowing` > 0 (`livelaban train --flowing SHARE`, an experiment; 0 by default and in the shipped model)
+  makes that share of the arm's training sessions flowing ones (`session.generate_session(flowing=True)`; 0.5:
+  the odd ones, the leg's rule) and checks the arm on flowing sessions too, apart.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -110,19 +114,29 @@ def _static_predict(mean, scale, comp, net: MLP, x: np.ndarray) -> np.ndarray:
 
 
 def _session(limb: str, sid: int, duration_s: float, flowing: bool):
-    """(points, boundaries, strokes) of session `sid`: the arm's demo-style session (always with holds), or a
-    leg session with holds or flowing (`leg_session.leg_session_points`)."""
+    """(points, boundaries, strokes) of session `sid`: the arm's demo-style session (`session.session_points`)
+    or a leg session (`leg_session.leg_session_points`), with holds or flowing."""
     if limb == "leg":
         return leg_session_points(sid, duration_s=duration_s, flowing=flowing)
+    if flowing:
+        return session_points(sid, duration_s=duration_s, flowing=True)
     return session_points(sid, duration_s=duration_s)
+
+
+def flows(s: TrainSettings, i: int, limb: str = "arm") -> bool:
+    """Whether training session i flows (no holds): the leg's odd ones; the arm's when floor((i + 1) * share) >
+    floor(i * share) for share `s.arm_flowing` (0: none, the shipped model; 0.5: the odd ones; 1: all)."""
+    if limb == "leg":
+        return i % 2 == 1
+    return math.floor((i + 1) * s.arm_flowing + 1e-9) > math.floor(i * s.arm_flowing + 1e-9)
 
 
 def _session_rows(s: TrainSettings, seed: int, shifts: np.ndarray, union: np.ndarray, limb: str = "arm"):
     """The variant nets' rows from the training sessions: `x [N, m, F_union]`, labels `[m, 4]`. Leg sessions
-    alternate: the odd ones flow (no holds)."""
+    alternate: the odd ones flow (no holds); the arm's flow as `s.arm_flowing` says (`flows`)."""
     xs, ys = [], []
     for i in range(s.miscut_sessions):
-        points, strokes, meta = _session(limb, SESSION_SEEDS + 100 * seed + i, s.session_s, i % 2 == 1)
+        points, strokes, meta = _session(limb, SESSION_SEEDS + 100 * seed + i, s.session_s, flows(s, i, limb))
         x, y = miscut.session_samples(
             points, transitions(strokes), meta, shifts=shifts, select=union, rng=_rng(seed, 4, i),
             boundary_error=s.boundary_error, n_miscut=s.miscut_per_session, gap=s.miscut_gap,
@@ -150,10 +164,12 @@ def _check_sessions(s: TrainSettings, seed: int, factors: list[FactorModel], shi
                     union: np.ndarray, limb: str = "arm") -> list[dict]:
     """On held-out sessions: the AUC of the least-factor confidence, well-cut against mis-cut candidates
     (`miscut.candidate_auc`), over a seeded sample of candidates rated by the float64 reference. The leg is
-    checked on `check_sessions` sessions with holds and as many flowing ones (entries `"flowing"`)."""
+    checked on `check_sessions` sessions with holds and as many flowing ones (entries `"flowing"`), and so is an
+    arm trained on flowing sessions too (`s.arm_flowing` > 0)."""
     out = []
     m = int(np.abs(shifts).max())
-    kinds = (False, True) if limb == "leg" else (False,)
+    apart = limb == "leg" or s.arm_flowing > 0
+    kinds = (False, True) if apart else (False,)
     for flowing in kinds:
         for i in range(s.check_sessions):
             sid = 2 * SESSION_SEEDS + 100 * seed + i
@@ -165,7 +181,7 @@ def _check_sessions(s: TrainSettings, seed: int, factors: list[FactorModel], shi
             least = (numpy_forward(factors, x) / len(shifts)).max(axis=2).min(axis=1)
             entry = {"seed": sid, "auc": round(miscut.candidate_auc(least, starts, ends, t), 4),
                      "n_candidates": int(len(starts))}
-            out.append({**entry, "flowing": flowing} if limb == "leg" else entry)
+            out.append({**entry, "flowing": flowing} if apart else entry)
     return out
 
 
@@ -357,6 +373,10 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
     s = settings or (QUICK if quick else FULL)
     if not set(s.miscut_factors) <= set(FACTORS):
         raise ValueError(f"miscut_factors must name factors of {FACTORS}, got {s.miscut_factors!r}")
+    if not 0.0 <= s.arm_flowing <= 1.0:
+        raise ValueError(f"arm_flowing must be a share in [0, 1], got {s.arm_flowing!r}")
+    if limb == "leg" and s.arm_flowing > 0:
+        raise ValueError("arm_flowing is the arm's: the leg's training sessions always alternate")
     clock = _Clock(progress)
     c = _corpus(s, seed, clock, limb, bases)
     names = feature_names()
@@ -397,6 +417,8 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
         report["real_bases"] = sorted({t.base for t in c.takes if t.method != "emote" and t.primitive < 0})
     if limb == "leg":  # the arm's report keeps its keys; a missing "limb" means the arm
         report = {"limb": limb, **report, "check_auc": check_auc(check)}
+    elif s.arm_flowing > 0:  # an arm trained on flowing sessions too: its check with holds and flowing apart
+        report["check_auc"] = check_auc(check)
     model = _export(factor_models, v, reports, table, seed=seed, quick=quick, limb=limb)
     clock.tick("export")
     report["timings_s"] = {k: round(t, 2) for k, t in clock.timings.items()}
@@ -426,6 +448,7 @@ def _report(s: TrainSettings, seed: int, quick: bool, c: _Corpus, v: _Variants, 
         "accuracy": table,
         "n_session_rows": {"gestures": int(np.sum(v.y_sess[:, 0] != miscut.MISCUT)),
                            "miscut": int(np.sum(v.y_sess[:, 0] == miscut.MISCUT))},
+        **({"flowing_sessions": [i for i in range(s.miscut_sessions) if flows(s, i)]} if s.arm_flowing > 0 else {}),
         "check_sessions": check,
         "factors": {f: asdict(reports[f]) for f in FACTORS},
     }

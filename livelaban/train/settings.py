@@ -33,6 +33,11 @@ class TrainSettings:
     miscut_gap: int = 8  # a candidate with an end more than this many frames from every transition is mis-cut
     miscut_weight: float = 0.3  # the mis-cut rows' total weight, relative to the well-cut rows'
     miscut_factors: tuple[str, ...] = ("space", "time", "weight", "flow")  # the factors whose nets see them
+    # the share of the arm's mis-cut training sessions that flow, without holds (`session.generate_session(
+    # flowing=True)`): session i flows when floor((i + 1) * share) > floor(i * share), so 0.5 makes the odd ones
+    # flow (the leg's rule, which the leg always follows); 0: the shipped model. When > 0, the report also checks
+    # the arm on as many flowing sessions as on sessions with holds (`check_auc`)
+    arm_flowing: float = 0.0
     check_sessions: int = 2  # held-out sessions on which the report measures the candidates' confidence AUC
     session_s: float = 75.0  # length of each of those sessions
     l2: float = 1e-3
