@@ -57,8 +57,8 @@ class FeatureStream:
     Several limbs at once: `select` a list of selections, one per limb (`[selection, ...]`); feed the limbs'
     points [B, 5, 3] and get (e, [rows of limb i, [n_lengths, n_sel_i]]), each limb's the bits a stream of its
     own gives (NaN rows mark only that limb's segments). One pass over every limb plans the union of their
-    selections and shares each numpy call among the limbs, which costs about three quarters of a stream per
-    limb for a whole-body performer (`bench/bench_features.py --limbs`).
+    selections and shares each numpy call among the limbs: for a whole-body performer about two thirds of a
+    stream per limb (`bench/bench_features.py --limbs`).
 
     Examples:
         >>> import numpy as np
@@ -136,8 +136,9 @@ class FeatureStream:
     def _layout(self) -> None:
         """Plan by selection: which columns each quantity needs, and where it sits in the per-frame block.
 
-        The block `_big` [n_win, width] holds every computed quantity in column slots (rows = frames back from
-        the end, or segment lengths from row min_len); one gather `_perm` then picks the selected features.
+        The block `big` [n_win, limb, width] holds every computed quantity in column slots (rows = frames back
+        from the end, or segment lengths from row min_len); `_perm` is where each selected feature sits, and one
+        gather then picks every limb's own (`_out_flat`).
         """
         t = _TABLE[self.plan.select]
         kind, col, mask = t[:, 0], t[:, 1], t[:, 2]
