@@ -65,7 +65,7 @@ def limbs(args) -> None:
     chain = chain_factory(cfg, load_models(cfg))(info)
     points = np.array([p for f in frames for _, p in chain.limbs.process((f.t_s, f.positions))])
     one = chain.segmenter.features
-    selects = _selections(chain)
+    selects = one.selects
     own = [F.FeatureStream(select=s, min_len=one.min_len, max_len=one.max_len) for s in selects]
     kinds = [k for k in ("arm", "leg") if any(n.endswith(k) for n in chain.limbs.names)]
     of_kind = [[i for i, n in enumerate(chain.limbs.names) if n.endswith(k)] for k in kinds]
@@ -90,17 +90,6 @@ def limbs(args) -> None:
             w, c = np.array(wall[200:]) * 1e3, np.array(cpu[200:]) * 1e3
             print(f"round {rnd + 1}, {label:>24}: wall p50 {np.median(w):.3f} p99 {np.percentile(w, 99):.3f} "
                   f"mean {w.mean():.3f} ms, CPU mean {c.mean():.3f} ms per model frame")
-
-
-def _selections(chain) -> list[np.ndarray]:
-    """Each voter's feature selection, as the wiring gives it (the vote model's, then the rater's others)."""
-    from livelaban.segment.rater import shared_selection
-
-    out = []
-    for v in chain.segmenter.voters:
-        vote = v.scorer.model.feature_index
-        out.append(vote if v.rater is None else shared_selection(vote, v.rater.scorer.model.feature_index)[0])
-    return out
 
 
 def main() -> None:

@@ -233,6 +233,7 @@ def test_one_stream_of_several_limbs_gives_each_limb_its_own_streams_bits(cmu, t
             assert got[0] == e and got[1][i].shape == rows.shape == (81, len(selects[i]))
             assert got[1][i].tobytes() == rows.tobytes()
             n_rows[i] += int(np.isfinite(rows).all(axis=1).sum())
+    assert [list(s) for s in one.selects] == [list(s) for s in selects]
     assert n_rows[0] > 15_000 and n_rows[3] > 15_000
     assert n_rows[1] < n_rows[0] - 3_000  # the occluded limb stopped, and went on again
     with pytest.raises(BadFrame, match=r"\[4, 5, 3\]"):

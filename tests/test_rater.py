@@ -126,7 +126,8 @@ def test_the_settings_choose_and_check_the_rating_model(tmp_path):
 
 def test_a_segments_effort_is_the_mean_of_every_rated_candidate_inside_it_whatever_each_limbs_shift(votes, rater):
     """The arms' raters keep ratings at the newest end, the legs' ensemble 5 frames behind it: the kept
-    entries are not in order of their end frame. A Segment's Effort is the mean over every one inside it."""
+    entries are not in order of their end frame. A Segment's Effort is the mean over every one inside it (the
+    candidates here include short ones, so that an arm's entry inside the segment lies behind a leg's before it)."""
     from livelaban.wiring import build_segmenter
 
     seg = build_segmenter(Config(), {"arm": votes, "leg": votes, "rating": rater},
@@ -138,7 +139,7 @@ def test_a_segments_effort_is_the_mean_of_every_rated_candidate_inside_it_whatev
     for newest in range(100, 400):  # as `_rated` keeps them: per frame, each limb at its own rated end
         for m in shifts:
             e = newest - m
-            starts = np.sort(rng.choice(np.arange(e - 100, e - 19), rng.integers(1, 81), replace=False))
+            starts = np.sort(rng.choice(np.arange(e - 100, e), rng.integers(1, 81), replace=False))  # short ones too
             diff = rng.uniform(-1, 1, (starts.size, 4)).astype(np.float32)
             seg._ratings.append((e, starts, diff))
             kept.append((e, starts, diff))
