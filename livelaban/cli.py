@@ -423,6 +423,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--flowing", type=float, default=0.0, metavar="SHARE",
                    help="the share of the arm's mis-cut training sessions that flow without holds (default 0, the "
                         "shipped vote model; 0.5: the odd ones, as the leg's); an experiment")
+    p.add_argument("--spliced", type=float, default=0.0, metavar="SHARE",
+                   help="the share of the arm's mis-cut training sessions spliced from pieces of the real recordings "
+                        "(--data; never cmu86), each stylised with a known Effort and joined without a hold "
+                        "(default 0, the shipped vote model); an experiment")
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("distill", help="distil the Effort ensemble into one net per factor (model.mode: distilled)")

@@ -36,6 +36,21 @@ def _real_bases(args: argparse.Namespace) -> tuple[list | None, Path | str | Non
     return real_bases(real_arms(folder)), folder
 
 
+def _splice_pieces(args: argparse.Namespace, share: float) -> tuple[list | None, Path | str | None]:
+    """The real movement pieces of the arm's spliced sessions (`--spliced`; every recording but cmu86, the
+    held-out check take) and their folder; none without `--spliced`; None and the path looked at when the
+    recordings are missing or map no arm."""
+    from livelaban.train.realdata import real_arms, real_bases
+
+    if share <= 0:
+        return [], None
+    folder = data_dir(args.data)
+    if folder is None or not folder.is_dir():
+        return None, args.data or "../shared/data"
+    pieces = real_bases(real_arms(folder))
+    return (pieces or None), folder
+
+
 def _methods(command: str, text: str) -> tuple[str, ...] | None:
     """`--methods LIST` in the order of `stylise.METHODS`; None (said on stderr) when it is not such a list."""
     from livelaban.train.stylise import METHODS
@@ -66,6 +81,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
               f"{flowing:g}{' for the leg (its sessions always alternate)' if args.limb == 'leg' else ''}",
               file=sys.stderr)
         return 2
+    spliced = args.spliced
+    if not 0.0 <= spliced <= 1.0 or (spliced > 0 and args.limb == "leg"):
+        print(f"livelaban train: --spliced takes the share in [0, 1] of the arm's training sessions spliced from "
+              f"real recordings, got {spliced:g}{' for the leg (it has no spliced sessions)' if args.limb == 'leg' else ''}",
+              file=sys.stderr)
+        return 2
     default = "emote,warp,dynamics" if args.rating else "emote"
     args.methods = _methods("train", default if args.methods is None else args.methods)
     if args.methods is None:
@@ -90,6 +111,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"livelaban train: no real recordings at {folder} (warp and dynamics stylise pieces of them); pass "
               "--data DIR, or --no-real to stylise synthetic bases only", file=sys.stderr)
         return 2
+    pieces, data = _splice_pieces(args, spliced)
+    if pieces is None:
+        print(f"livelaban train: --spliced needs the real recordings whose pieces it splices; none at {data} (pass "
+              "--data DIR)", file=sys.stderr)
+        return 2
     bar = tqdm(total=1, desc="train", unit="step", file=sys.stderr)
 
     def progress(stage: str, done: int, total: int) -> None:
@@ -97,9 +123,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         bar.set_description(stage)
         bar.update(done - bar.n)
 
-    settings = replace(QUICK if args.quick else FULL, methods=args.methods, arm_flowing=flowing)
+    settings = replace(QUICK if args.quick else FULL, methods=args.methods, arm_flowing=flowing, arm_spliced=spliced)
     result = train(seed=args.seed, quick=args.quick, progress=progress, limb=args.limb, bases=bases,
-                   settings=settings)
+                   settings=settings, splice_bases=pieces)
     bar.close()
     if isinstance(folder, Path):  # issue #17 item 3: the new model against the descriptors on the real recordings
         from livelaban.effort.model import EffortModel
@@ -108,6 +134,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         check = descriptor_check(real_arms(folder, exclude=()), EffortModel(result.model, source=str(out)))
         result.report["real_descriptor_check"] = check
         result.report["real_data"] = str(folder)
+    if pieces:
+        result.report["spliced_from"] = {"data": str(data), "pieces": len(pieces),
+                                         "recordings": sorted({p.name.split(":", 1)[0] for p in pieces})}
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(result.model)
     report.write_text(json.dumps(result.report, indent=1) + "\n", encoding="utf-8")

@@ -26,6 +26,8 @@ Data decisions (documented in docs/model.md):
 - `arm_flowing` > 0 (`livelaban train --flowing SHARE`, an experiment; 0 by default and in the shipped model)
   makes that share of the arm's training sessions flowing ones (`session.generate_session(flowing=True)`; 0.5:
   the odd ones, the leg's rule) and checks the arm on flowing sessions too, apart.
+- `arm_spliced` > 0 (`livelaban train --spliced SHARE`, an experiment; 0 by default): that share of the arm's
+  sessions are spliced from real pieces (`splice`, `splice_bases`), and the arm is checked on spliced ones too.
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ from livelaban.train.selection import (
 )
 from livelaban.train.session import session_points, transitions
 from livelaban.train.settings import FULL, QUICK, TrainSettings
+from livelaban.train.splice import spliced, spliced_points
 from livelaban.train.stylise import generate_styled
 
 Progress = Callable[[str, int, int], None]
@@ -113,14 +116,19 @@ def _static_predict(mean, scale, comp, net: MLP, x: np.ndarray) -> np.ndarray:
     return np.argmax(net.predict(((x - mean) / scale) @ comp)[0], axis=-1)
 
 
-def _session(limb: str, sid: int, duration_s: float, flowing: bool):
-    """(points, boundaries, strokes) of session `sid`: the arm's demo-style session (`session.session_points`)
-    or a leg session (`leg_session.leg_session_points`), with holds or flowing."""
+def _session(limb: str, sid: int, duration_s: float, flowing: bool, splice_from=None):
+    """(points, transitions, strokes) of session `sid`: the arm's demo-style session (`session.session_points`)
+    or a leg session (`leg_session.leg_session_points`), with holds or flowing; or, given the real pieces
+    `splice_from`, the arm's spliced session (`splice.spliced_points`)."""
+    if splice_from is not None:
+        return spliced_points(splice_from, sid, duration_s=duration_s)
     if limb == "leg":
-        return leg_session_points(sid, duration_s=duration_s, flowing=flowing)
-    if flowing:
-        return session_points(sid, duration_s=duration_s, flowing=True)
-    return session_points(sid, duration_s=duration_s)
+        points, bounds, strokes = leg_session_points(sid, duration_s=duration_s, flowing=flowing)
+    elif flowing:
+        points, bounds, strokes = session_points(sid, duration_s=duration_s, flowing=True)
+    else:
+        points, bounds, strokes = session_points(sid, duration_s=duration_s)
+    return points, transitions(bounds), strokes
 
 
 def flows(s: TrainSettings, i: int, limb: str = "arm") -> bool:
@@ -128,17 +136,20 @@ def flows(s: TrainSettings, i: int, limb: str = "arm") -> bool:
     floor(i * share) for share `s.arm_flowing` (0: none, the shipped model; 0.5: the odd ones; 1: all)."""
     if limb == "leg":
         return i % 2 == 1
-    return math.floor((i + 1) * s.arm_flowing + 1e-9) > math.floor(i * s.arm_flowing + 1e-9)
+    return not spliced(s, i) and math.floor((i + 1) * s.arm_flowing + 1e-9) > math.floor(i * s.arm_flowing + 1e-9)
 
 
-def _session_rows(s: TrainSettings, seed: int, shifts: np.ndarray, union: np.ndarray, limb: str = "arm"):
+def _session_rows(s: TrainSettings, seed: int, shifts: np.ndarray, union: np.ndarray, limb: str = "arm",
+                  splice_bases=()):
     """The variant nets' rows from the training sessions: `x [N, m, F_union]`, labels `[m, 4]`. Leg sessions
-    alternate: the odd ones flow (no holds); the arm's flow as `s.arm_flowing` says (`flows`)."""
+    alternate: the odd ones flow (no holds); the arm's flow as `s.arm_flowing` says (`flows`), and are spliced
+    from `splice_bases` as `s.arm_spliced` says (`spliced`)."""
     xs, ys = [], []
     for i in range(s.miscut_sessions):
-        points, strokes, meta = _session(limb, SESSION_SEEDS + 100 * seed + i, s.session_s, flows(s, i, limb))
+        points, t, meta = _session(limb, SESSION_SEEDS + 100 * seed + i, s.session_s, flows(s, i, limb),
+                                   splice_bases if limb == "arm" and spliced(s, i) else None)
         x, y = miscut.session_samples(
-            points, transitions(strokes), meta, shifts=shifts, select=union, rng=_rng(seed, 4, i),
+            points, t, meta, shifts=shifts, select=union, rng=_rng(seed, 4, i),
             boundary_error=s.boundary_error, n_miscut=s.miscut_per_session, gap=s.miscut_gap,
         )
         xs.append(x)
@@ -161,35 +172,37 @@ def _session_weights(labels: np.ndarray, *, n_corpus: int, miscut_weight: float)
 
 
 def _check_sessions(s: TrainSettings, seed: int, factors: list[FactorModel], shifts: np.ndarray,
-                    union: np.ndarray, limb: str = "arm") -> list[dict]:
+                    union: np.ndarray, limb: str = "arm", splice_bases=()) -> list[dict]:
     """On held-out sessions: the AUC of the least-factor confidence, well-cut against mis-cut candidates
     (`miscut.candidate_auc`), over a seeded sample of candidates rated by the float64 reference. The leg is
     checked on `check_sessions` sessions with holds and as many flowing ones (entries `"flowing"`), and so is an
-    arm trained on flowing sessions too (`s.arm_flowing` > 0)."""
+    arm trained on flowing sessions too (`s.arm_flowing` > 0); an arm trained on spliced sessions too
+    (`s.arm_spliced` > 0) also on as many spliced ones (entries `"spliced": true`)."""
     out = []
     m = int(np.abs(shifts).max())
     apart = limb == "leg" or s.arm_flowing > 0
-    kinds = (False, True) if apart else (False,)
-    for flowing in kinds:
+    kinds = [(False, False), *([(True, False)] if apart else []), *([(False, True)] if s.arm_spliced > 0 else [])]
+    for flowing, splice in kinds:
         for i in range(s.check_sessions):
             sid = 2 * SESSION_SEEDS + 100 * seed + i
-            points, strokes, meta = _session(limb, sid, s.session_s, flowing)
-            t = transitions(strokes)
+            points, t, meta = _session(limb, sid, s.session_s, flowing, splice_bases if splice else None)
             starts, ends = miscut.check_candidates(t, meta, len(points), rng=_rng(seed, 5, i), per_gesture=4,
                                                    n_random=600, first=2 * m + 8)
             x = np.stack([segment_features(points, starts + ds, ends + de, union) for ds, de in shifts], axis=1)
             least = (numpy_forward(factors, x) / len(shifts)).max(axis=2).min(axis=1)
             entry = {"seed": sid, "auc": round(miscut.candidate_auc(least, starts, ends, t), 4),
                      "n_candidates": int(len(starts))}
-            out.append({**entry, "flowing": flowing} if apart else entry)
+            out.append({**entry, **({"flowing": flowing} if apart else {}), **({"spliced": True} if splice else {})})
     return out
 
 
 def check_auc(check: list[dict]) -> dict[str, float]:
-    """The mean mis-cut AUC of a leg report's check sessions, with holds and flowing apart."""
-    return {kind: round(float(np.mean([c["auc"] for c in check if c.get("flowing", False) == flowing])), 4)
-            for kind, flowing in (("holds", False), ("flowing", True)) if any(c.get("flowing", False) == flowing
-                                                                              for c in check)}
+    """The mean mis-cut AUC of a report's check sessions, with holds, flowing and spliced apart."""
+    def kind(c: dict) -> str:
+        return "spliced" if c.get("spliced") else "flowing" if c.get("flowing") else "holds"
+
+    return {k: round(float(np.mean([c["auc"] for c in check if kind(c) == k])), 4)
+            for k in ("holds", "flowing", "spliced") if any(kind(c) == k for c in check)}
 
 
 class _Clock:
@@ -273,7 +286,7 @@ class _Variants:
 
 
 def _variant_features(s: TrainSettings, seed: int, c: _Corpus, selected: dict[str, np.ndarray],
-                      limb: str = "arm") -> _Variants:
+                      limb: str = "arm", splice_bases=()) -> _Variants:
     """Steps 9 and 10: the variant features of every take, the perturbed held-out ones and the sessions' rows."""
     union = np.array(sorted(set(np.concatenate(list(selected.values())).tolist())), dtype=np.int64)
     shifts = shift_grid(s.max_shift)
@@ -301,7 +314,7 @@ def _variant_features(s: TrainSettings, seed: int, c: _Corpus, selected: dict[st
         ])
     else:
         x_var_train = x_var[train_idx]
-    x_sess, y_sess = _session_rows(s, seed, shifts, union, limb)
+    x_sess, y_sess = _session_rows(s, seed, shifts, union, limb, splice_bases)
     return _Variants(union, shifts, x_var, x_var_pert, x_pert_all, x_var_train, x_sess, y_sess, clip_var, clip_err)
 
 
@@ -364,10 +377,11 @@ def _lomo(s: TrainSettings, f: str, c: _Corpus, x_sel: np.ndarray, rep: FactorRe
 
 
 def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = None, settings: TrainSettings | None = None,
-          limb: str = "arm", bases=()) -> TrainResult:
+          limb: str = "arm", bases=(), splice_bases=()) -> TrainResult:
     """Train the Effort ensemble from the generated corpus of `limb` ("arm": the shipped effort.onnx; "leg":
     effort-leg.onnx); deterministic for a given seed, machine and `bases` (the real base motions of the
-    arm's other stylisation methods, `livelaban.train.realdata.real_bases`; none: synthetic bases only)."""
+    arm's other stylisation methods, `livelaban.train.realdata.real_bases`; none: synthetic bases only) and
+    `splice_bases` (the real pieces of the arm's spliced sessions, needed when `arm_spliced` > 0)."""
     if limb not in LIMBS:
         raise ValueError(f"limb must be one of {LIMBS}, got {limb!r}")
     s = settings or (QUICK if quick else FULL)
@@ -375,6 +389,9 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
         raise ValueError(f"miscut_factors must name factors of {FACTORS}, got {s.miscut_factors!r}")
     if not 0.0 <= s.arm_flowing <= 1.0:
         raise ValueError(f"arm_flowing must be a share in [0, 1], got {s.arm_flowing!r}")
+    if not 0.0 <= s.arm_spliced <= 1.0 or (s.arm_spliced > 0 and (limb == "leg" or not len(splice_bases))):
+        raise ValueError(f"arm_spliced must be a share in [0, 1] of the arm's sessions, with real pieces to splice "
+                         f"(splice_bases), got {s.arm_spliced!r} for the {limb} and {len(splice_bases)} pieces")
     if limb == "leg" and s.arm_flowing > 0:
         raise ValueError("arm_flowing is the arm's: the leg's training sessions always alternate")
     clock = _Clock(progress)
@@ -389,7 +406,7 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
         selected[f], reports[f] = select_factor(x_all, c.labels[f], c.train_mask & ~c.val_mask, c.val_mask,
                                                 settings=s, seed=seed * 10 + g, names=names, usable=usable)
         clock.tick(f"select {f}")
-    v = _variant_features(s, seed, c, selected, limb)
+    v = _variant_features(s, seed, c, selected, limb, splice_bases)
     clock.tick("variant features")
     k0 = int(np.flatnonzero((v.shifts[:, 0] == 0) & (v.shifts[:, 1] == 0))[0])
     pos = {col: i for i, col in enumerate(v.union.tolist())}
@@ -408,7 +425,7 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
             lomo[f] = _lomo(s, f, c, v.x_var[:, k0][:, cols], reports[f], seed * 10 + g)
         clock.tick(f"evaluate {f}")
     table["average"] = {k: float(np.mean([table[f][k] for f in FACTORS])) for k in table[FACTORS[0]]}
-    check = _check_sessions(s, seed, factor_models, v.shifts, v.union, limb)
+    check = _check_sessions(s, seed, factor_models, v.shifts, v.union, limb, splice_bases)
     clock.tick("check sessions")
     report = _report(s, seed, quick, c, v, table, check, reports, n_usable=len(usable), clip_static=clip_static)
     if lomo:
@@ -417,7 +434,7 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
         report["real_bases"] = sorted({t.base for t in c.takes if t.method != "emote" and t.primitive < 0})
     if limb == "leg":  # the arm's report keeps its keys; a missing "limb" means the arm
         report = {"limb": limb, **report, "check_auc": check_auc(check)}
-    elif s.arm_flowing > 0:  # an arm trained on flowing sessions too: its check with holds and flowing apart
+    elif s.arm_flowing > 0 or s.arm_spliced > 0:  # an arm trained on other sessions too: its check, kind by kind
         report["check_auc"] = check_auc(check)
     model = _export(factor_models, v, reports, table, seed=seed, quick=quick, limb=limb)
     clock.tick("export")
@@ -449,6 +466,7 @@ def _report(s: TrainSettings, seed: int, quick: bool, c: _Corpus, v: _Variants, 
         "n_session_rows": {"gestures": int(np.sum(v.y_sess[:, 0] != miscut.MISCUT)),
                            "miscut": int(np.sum(v.y_sess[:, 0] == miscut.MISCUT))},
         **({"flowing_sessions": [i for i in range(s.miscut_sessions) if flows(s, i)]} if s.arm_flowing > 0 else {}),
+        **({"spliced_sessions": [i for i in range(s.miscut_sessions) if spliced(s, i)]} if s.arm_spliced > 0 else {}),
         "check_sessions": check,
         "factors": {f: asdict(reports[f]) for f in FACTORS},
     }

@@ -60,6 +60,40 @@ def _resting_arm(performer: Performer) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return sho, elb, wri
 
 
+def lab_markers(arm: np.ndarray, performer: Performer) -> np.ndarray:
+    """The session's markers (`MARKER_NAMES`) `[n, 11, 3]` in metres, Z-up, without noise, from the gesturing
+    arm's body-frame (wrist, elbow, shoulder, sternum) `[n, 4, 3]`: the wrist bar across the arm's plane, the
+    other arm hanging relaxed, placed where `performer` stands and facing as it faces (mirrored for a
+    left-handed one)."""
+    wrist, elbow, shoulder, sternum = (arm[:, j] for j in range(4))
+    normal = np.cross(elbow - shoulder, wrist - elbow)
+    normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-9)[:, None]
+    half = 0.025 * performer.scale  # wrist bar half width
+    l_sho, l_elb, l_wri = _resting_arm(performer)
+    up = np.array([0.0, 1.0, 0.0]) * 0.09 * performer.scale
+    body = {
+        "C7": sternum + np.array([0.0, 0.15, -0.13]) * performer.scale,
+        "CLAV": sternum + up,
+        "STRN": sternum - up,
+        "RSHO": shoulder,
+        "RELB": elbow,
+        "RWRA": wrist + half * normal,
+        "RWRB": wrist - half * normal,
+        "LSHO": sternum + l_sho,
+        "LELB": sternum + l_elb,
+        "LWRA": sternum + l_wri + np.array([0.0, 0.0, half]),
+        "LWRB": sternum + l_wri - np.array([0.0, 0.0, half]),
+    }
+    if performer.handedness == "left":  # the mirror image: the left arm gestures, the right one rests
+        swap = {"R": "L", "L": "R"}
+        body = {(swap[k[0]] + k[1:] if k[0] in swap else k): v * (-1.0, 1.0, 1.0) for k, v in body.items()}
+    pos = np.stack([body[m] for m in MARKER_NAMES], axis=1)  # [n, markers, 3] body frame, Y-up
+    offset = np.array([performer.position_m[0], performer.sternum_height_m, performer.position_m[1]])
+    world = (pos * BODY_TO_WORLD) @ _yaw_matrix(performer.yaw_deg).T + offset
+    zup = np.stack([world[..., 0], -world[..., 2], world[..., 1]], axis=-1)  # Y-up -> Z-up, a rotation
+    return zup
+
+
 def generate_session(
     *,
     seed: int = 0,
@@ -147,32 +181,7 @@ def generate_session(
             end = np.stack(_pose(prev_plan, performer, np.ones_like(tau), t_s[sel], phases), axis=1)
             arm[sel] += now - end
 
-    wrist, elbow, shoulder, sternum = (arm[:, j] for j in range(4))
-    normal = np.cross(elbow - shoulder, wrist - elbow)
-    normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-9)[:, None]
-    half = 0.025 * performer.scale  # wrist bar half width
-    l_sho, l_elb, l_wri = _resting_arm(performer)
-    up = np.array([0.0, 1.0, 0.0]) * 0.09 * performer.scale
-    body = {
-        "C7": sternum + np.array([0.0, 0.15, -0.13]) * performer.scale,
-        "CLAV": sternum + up,
-        "STRN": sternum - up,
-        "RSHO": shoulder,
-        "RELB": elbow,
-        "RWRA": wrist + half * normal,
-        "RWRB": wrist - half * normal,
-        "LSHO": sternum + l_sho,
-        "LELB": sternum + l_elb,
-        "LWRA": sternum + l_wri + np.array([0.0, 0.0, half]),
-        "LWRB": sternum + l_wri - np.array([0.0, 0.0, half]),
-    }
-    if performer.handedness == "left":  # the mirror image: the left arm gestures, the right one rests
-        swap = {"R": "L", "L": "R"}
-        body = {(swap[k[0]] + k[1:] if k[0] in swap else k): v * (-1.0, 1.0, 1.0) for k, v in body.items()}
-    pos = np.stack([body[m] for m in MARKER_NAMES], axis=1)  # [n, markers, 3] body frame, Y-up
-    offset = np.array([performer.position_m[0], performer.sternum_height_m, performer.position_m[1]])
-    world = (pos * BODY_TO_WORLD) @ _yaw_matrix(performer.yaw_deg).T + offset
-    zup = np.stack([world[..., 0], -world[..., 2], world[..., 1]], axis=-1)  # Y-up -> Z-up, a rotation
+    zup = lab_markers(arm, performer)
     zup += rng.normal(0.0, marker_noise_m, zup.shape)
     boundaries = [b for s in strokes for b in (s["start"], s["end"])]
     meta = {"seed": seed, "model_rate_hz": FPS, "boundaries": boundaries, "strokes": strokes,

@@ -38,6 +38,10 @@ class TrainSettings:
     # flow (the leg's rule, which the leg always follows); 0: the shipped model. When > 0, the report also checks
     # the arm on as many flowing sessions as on sessions with holds (`check_auc`)
     arm_flowing: float = 0.0
+    # the share of the arm's mis-cut training sessions spliced from pieces of real recordings (`splice.spliced`:
+    # counted from the last session, so 0.5 makes the even ones of 8 spliced; 0: the shipped model); when > 0,
+    # the report also checks the arm on as many held-out spliced sessions (`livelaban train --spliced SHARE`)
+    arm_spliced: float = 0.0
     check_sessions: int = 2  # held-out sessions on which the report measures the candidates' confidence AUC
     session_s: float = 75.0  # length of each of those sessions
     l2: float = 1e-3

@@ -308,17 +308,26 @@ def _dynamics_take(path_pts: np.ndarray, efforts: np.ndarray, performer: Perform
 _STYLES = {"warp": _warp_take, "dynamics": _dynamics_take}
 
 
-def stylise(method: str, base: np.ndarray, efforts, performer: Performer, rng: np.random.Generator, *,
-            factor: int, level: int, primitive: int = -1, base_name: str = "") -> Take:
-    """Perform `base` ([m, 4, 3] wrist, elbow, shoulder, sternum; body frame, arm lengths) with four Effort values
-    by `method` ("warp" or "dynamics"): a labelled `Take` with rest frames, placed in the room as
-    `corpus.perform` places its takes."""
+def styled_stroke(method: str, base: np.ndarray, efforts, performer: Performer, rng: np.random.Generator
+                  ) -> np.ndarray:
+    """The stroke alone of `stylise`: `base` performed with four Effort values by `method`, `[n + 1, 4, 3]`
+    body-frame metres (wrist, elbow, shoulder, sternum) at 30 Hz, from rest to rest, no rest frames, not placed
+    in the room (`livelaban.train.splice` joins such strokes into sessions)."""
     if method not in _STYLES:
         raise LivelabanError(f"unknown stylisation method {method!r}; known: {tuple(_STYLES)}")
     eff = np.asarray(efforts, dtype=float)
     if eff.shape != (4,) or not np.all(np.abs(eff) <= 1.0):
         raise LivelabanError(f"efforts must be 4 values in [-1, 1], got {efforts!r}")
-    stroke = _STYLES[method](base, eff, performer, rng)  # [n + 1, 4, 3]
+    return _STYLES[method](base, eff, performer, rng)
+
+
+def stylise(method: str, base: np.ndarray, efforts, performer: Performer, rng: np.random.Generator, *,
+            factor: int, level: int, primitive: int = -1, base_name: str = "") -> Take:
+    """Perform `base` ([m, 4, 3] wrist, elbow, shoulder, sternum; body frame, arm lengths) with four Effort values
+    by `method` ("warp" or "dynamics"): a labelled `Take` with rest frames, placed in the room as
+    `corpus.perform` places its takes."""
+    eff = np.asarray(efforts, dtype=float)
+    stroke = styled_stroke(method, base, eff, performer, rng)  # [n + 1, 4, 3]
     n_pre, n_post = (int(x) for x in rng.integers(REST_MIN, REST_MAX + 1, size=2))
     body = np.concatenate([np.repeat(stroke[:1], n_pre, axis=0), stroke, np.repeat(stroke[-1:], n_post, axis=0)])
     t_s = np.arange(len(body)) / FPS + rng.uniform(0.0, 100.0)
@@ -376,4 +385,4 @@ def generate_styled(*, seed: int, n_performers: int, methods=NEW_METHODS, slots:
     return takes
 
 
-__all__ = ["METHODS", "NEW_METHODS", "generate_styled", "stylise", "synthetic_base"]
+__all__ = ["METHODS", "NEW_METHODS", "generate_styled", "styled_stroke", "stylise", "synthetic_base"]
