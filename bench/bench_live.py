@@ -204,10 +204,7 @@ def _stage_times(chain, frames) -> dict[str, float]:
     timed(chain.limbs, "process", "limbs' capture chains")
     timed(seg, "process", "segmenter")
     timed(seg.features, "process", "features (every limb)")
-    for v in seg.voters:
-        timed(v.scorer, "score", "vote scorers")
-        if v.rater is not None:
-            timed(v.rater, "score", "raters")
+    timed(seg, "_score", "scorers (vote and rating models)")  # every limb's, a call per model each way
     for stage, label in ((chain.cloud, "phrase level"), (chain.body, "phrase level"), (chain.phrases, "phrase level")):
         if stage is not None:
             timed(stage, "process", label)
@@ -215,9 +212,9 @@ def _stage_times(chain, frames) -> dict[str, float]:
         chain.process(f)
     n = max(chain.n_model_frames, 1)
     out = {k: spent[k] / n * 1e3 for k in ("whole chain", "limbs' capture chains", "features (every limb)",
-                                             "vote scorers", "raters", "phrase level")}
+                                             "scorers (vote and rating models)", "phrase level")}
     out["segmenter's rest (votes, pickers)"] = (spent["segmenter"] - spent["features (every limb)"]
-                                               - spent["vote scorers"] - spent["raters"]) / n * 1e3
+                                               - spent["scorers (vote and rating models)"]) / n * 1e3
     return out
 
 

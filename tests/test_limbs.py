@@ -213,21 +213,35 @@ def test_an_occluded_limb_stops_voting_and_resumes(tiny, both_arms):
     cfg = tiny["cfg"]
     seg = build_segmenter(cfg, tiny["model"], limbs=("right_arm", "left_arm"))
     voted: dict[str, list[int]] = {"right_arm": [], "left_arm": []}
-    for v in seg.voters:
-        score = v.scorer.score
+    score = seg._score
 
-        def spy(end, rows, _score=score, _name=v.name):
-            out = _score(end, rows)
-            voted[_name] += [f for f, _ in out.votes]
-            return out
+    def spy(end, rows):  # what each limb's vote scorer gave, frame by frame
+        out = score(end, rows)
+        for i, v in enumerate(seg.voters):
+            voted[v.name] += [f for f, _ in out[i, False].votes]
+        return out
 
-        v.scorer.score = spy  # type: ignore[method-assign]
+    seg._score = spy  # type: ignore[method-assign]
     for k, p in enumerate(points):
         seg.process((k, p))
     right = np.array(voted["right_arm"])
     assert right.size and not ((right > 200) & (right < 350)).any()  # no segment touching the gap votes
     assert (right > 350).any() and (right < 200).any()  # before and after it votes
     assert np.array(voted["left_arm"]).size
+
+
+def test_limbs_of_one_model_scored_together_give_what_each_scored_alone_gives(tiny, both_arms):
+    points = both_arms[0].copy()
+    points[200:260, 1] = np.nan  # the left arm occluded for 2 s: the two limbs rate different segments there
+    limbs = ("right_arm", "left_arm")
+    together = build_segmenter(tiny["cfg"], tiny["model"], keep_trace=True, limbs=limbs)
+    alone = build_segmenter(tiny["cfg"], tiny["model"], keep_trace=True, limbs=limbs)
+    assert together._groups == [[(0, False), (1, False)]]  # one model: the arms' scorers together
+    alone._groups = [[(0, False)], [(1, False)]]  # a model call per limb, as before score_together
+    events = [[e for k, p in enumerate(points) for e in seg.process((k, p))] + seg.flush() for seg in (together, alone)]
+    assert together.trace == alone.trace and len(together.trace) > 600 and max(together.trace) > 1
+    assert events[0] == events[1] and sum(isinstance(e, Boundary) for e in events[0]) >= 5
+    assert [v.scorer.n_rated for v in together.voters] == [v.scorer.n_rated for v in alone.voters]
 
 
 def test_the_chain_says_once_which_limbs_vote(tiny):

@@ -5,7 +5,7 @@ import onnxruntime as ort
 import pytest
 
 from livelaban.errors import InvariantError
-from livelaban.segment.scorer import IncrementalScorer, classify, score_offline
+from livelaban.segment.scorer import IncrementalScorer, classify, score_offline, score_together
 from livelaban.train.export import build_ensemble, shift_grid, tiny_factors
 
 
@@ -101,7 +101,8 @@ def test_every_valid_segment_rated_once_and_nan_segments_skipped():
     spoiled = {(s, e) for (s, e) in expected if s - 1 <= 250 <= e + 1}
     assert rated == expected - spoiled
     assert sc.n_skipped >= len(spoiled)
-    assert model.calls == len(rated)
+    # each segment once, and a lone one beside a copy of itself (`scorer._rate`)
+    assert model.calls == len(rated) + sum(len(f.starts) == 1 for f in scored)
     # each row once, and none of an end whose rows are all NaN (nothing could read them: no model call)
     all_nan = int((~np.isfinite(rows).all(axis=2)).all(axis=1)[1:].sum())  # the first end allocates the cache
     assert all_nan > 0
@@ -145,3 +146,67 @@ def test_rejects_bad_parameters_and_gaps_in_ends():
         sc.score(2, rows)
     with pytest.raises(InvariantError, match=r"rows must be \[15, F\]"):
         sc.score(1, rows[:-1])
+
+
+def _each_and_together(model, n_limbs: int, n_ends: int, *, nan_ends_of, **kw):
+    """ScoredFrames of `n_limbs` scorers of `model`, each on its own rows, scored one by one and together."""
+    alone = [IncrementalScorer(model=model, **kw) for _ in range(n_limbs)]
+    joint = [IncrementalScorer(model=model, **kw) for _ in range(n_limbs)]
+    width = len(model.feature_names) if hasattr(model, "feature_names") else model.n_features
+    rows = [_stream(n_ends, alone[0], width, seed=10 + i, nan_ends=nan_ends_of(i)) for i in range(n_limbs)]
+    each = [[sc.score(e, r[e]) for e in range(n_ends)] for sc, r in zip(alone, rows)]
+    both = [score_together(joint, e, [r[e] for r in rows]) for e in range(n_ends)]
+    return each, [list(t) for t in zip(*both)], joint
+
+
+def _same_frames(a, b) -> int:
+    n = 0
+    for fa, fb in zip(a, b):
+        assert fa.end == fb.end and fa.n_skipped == fb.n_skipped
+        np.testing.assert_array_equal(fa.starts, fb.starts)
+        np.testing.assert_array_equal(fa.ratings, fb.ratings)
+        np.testing.assert_array_equal(fa.weights, fb.weights)
+        n += len(fa.starts)
+    return n
+
+
+def test_scored_together_equals_each_alone_with_fewer_model_calls():
+    model = _Graph(6, 9)
+    n_ends = 140
+
+    def nan_ends_of(i):  # limb 1 occluded over frames 60..75 (whole ends without a valid row), limb 2 at 90
+        return tuple(range(60, 76)) if i == 1 else (90,) if i == 2 else ()
+
+    kw = dict(min_len=20, max_len=40, vote="hard", confidence=0.4)
+    each, together, joint = _each_and_together(model, 3, n_ends, nan_ends_of=nan_ends_of, **kw)
+    rated = [_same_frames(a, b) for a, b in zip(each, together)]
+    assert min(rated) > 500 and rated[1] < rated[0]  # every limb rated many segments, the occluded one fewer
+    assert [sc.n_rated for sc in joint] == rated
+
+    calls = []
+    model.prepare = lambda rows, out=None, f=model.prepare: calls.append(len(rows)) or f(rows, out)
+    fresh = [IncrementalScorer(model=model, **kw) for _ in range(3)]
+    rows = [_stream(60, fresh[0], 6, seed=i) for i in range(3)]
+    for e in range(60):
+        score_together(fresh, e, [r[e] for r in rows])
+    # each scorer's first frame sizes its cache; then the ends with a valid row (from the first that has a
+    # segment inside the stream) are prepared by one call a frame for the three limbs
+    n = fresh[0].n_lengths
+    assert calls == [n] * 3 + [3 * n] * (60 - fresh[0].feature_min_len)
+
+
+def test_scored_together_with_the_shipped_distilled_model_is_bit_identical():
+    from livelaban.effort.model import EffortModel
+
+    model = EffortModel.load(None, mode="distilled")
+    each, together, _ = _each_and_together(model, 2, 130, nan_ends_of=lambda i: (70,) if i else (),
+                                           min_len=20, max_len=100, vote="hard", confidence=0.2)
+    assert min(_same_frames(a, b) for a, b in zip(each, together)) > 1000
+
+
+def test_scoring_together_wants_one_model():
+    a, b = IncrementalScorer(model=_Graph(4, 9), min_len=20, max_len=30), IncrementalScorer(
+        model=_Graph(4, 9), min_len=20, max_len=30)
+    rows = np.zeros((a.n_lengths, 4), np.float32)
+    with pytest.raises(InvariantError, match="share one model"):
+        score_together([a, b], 0, [rows, rows])

@@ -65,8 +65,11 @@ class Rater:
 
     def score(self, end: int, rows: np.ndarray) -> ScoredFrame:
         """Rate the rater's segments from the limb's shared feature rows of the segments ending at `end`."""
-        mine = rows[self.first_row:self.first_row + self.scorer.n_lengths]
-        return self.scorer.score(end, mine[:, self.columns])
+        return self.scorer.score(end, self.rows(rows))
+
+    def rows(self, rows: np.ndarray) -> np.ndarray:
+        """The rating model's rows of the limb's shared rows: its lengths, its columns."""
+        return rows[self.first_row : self.first_row + self.scorer.n_lengths][:, self.columns]
 
     def vote_rows(self, rows: np.ndarray) -> np.ndarray:
         """The vote model's columns of the shared rows."""

@@ -19,6 +19,7 @@ rated and is counted in `n_skipped`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,19 +122,20 @@ class IncrementalScorer:
         lengths = np.arange(max_len, min_len - 1, -1)  # starts ascending: s = e0 - L
         ds, de = shifts[:, 0], shifts[:, 1]
         row = lengths[:, None] + de[None, :] - ds[None, :] - self.feature_min_len
-        self._gather = np.empty((self.n_ends, self.n_segments, len(shifts)), dtype=np.int64)
+        self._gather_at = np.empty((self.n_ends, self.n_segments, len(shifts)), dtype=np.int64)
         for r in range(self.n_ends):
             slot = (r + de) % self.n_ends
-            self._gather[r] = slot[None, :] * self.n_lengths + row
-        self._rows = self._gather.copy()  # the feature row each (segment, variant) reads: its validity
+            self._gather_at[r] = slot[None, :] * self.n_lengths + row
+        self._rows = self._gather_at.copy()  # the feature row each (segment, variant) reads: its validity
         if self.per_variant:  # rows of the cache hold N slices: variant k of a segment reads slice k
-            self._gather = self._gather * len(shifts) + np.arange(len(shifts))
+            self._gather_at = self._gather_at * len(shifts) + np.arange(len(shifts))
         self._offsets = -lengths  # s - e0 for the segments in order
         self.reset()
 
     def reset(self) -> None:
         self._cache: np.ndarray | None = None  # allocated on the first frame
         self._flat: np.ndarray | None = None
+        self._joint: dict[tuple[int, ...], np.ndarray] = {}  # score_together's prepared rows of several scorers
         self._valid = np.zeros(self.n_ends * self.n_lengths, dtype=bool)
         self._next_end: int | None = None
         self._held = 0
@@ -170,6 +172,11 @@ class IncrementalScorer:
 
     def score(self, end: int, rows: np.ndarray) -> ScoredFrame:
         """Store the features of the segments ending at `end`; rate the segments ending at `end - lag`."""
+        return score_together([self], end, [rows])[0]
+
+    def _store(self, end: int, rows: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Check one frame's rows and keep them; (rows as float32, whether the model must prepare them into
+        their cache slot, which `score_together` then does)."""
         if rows.ndim != 2 or rows.shape[0] != self.n_lengths:
             raise InvariantError(f"rows must be [{self.n_lengths}, F], got shape {rows.shape}")
         if self._next_end is not None and end != self._next_end:
@@ -177,6 +184,7 @@ class IncrementalScorer:
         rows = np.asarray(rows, dtype=np.float32)
         slot = end % self.n_ends
         valid = np.isfinite(rows).all(axis=1)
+        pending = False
         if self._cache is None:  # [n_ends, n_lengths (, N), K]: one slot of prepared rows per end
             first = self.model.prepare(rows) if self.prepares else rows
             self._cache = np.full((self.n_ends, *first.shape), np.nan, dtype=np.float32)
@@ -185,30 +193,94 @@ class IncrementalScorer:
         elif not valid.any():  # an occluded end: no segment reads its rows (each must be valid), so no model call
             self._cache[slot] = np.nan
         elif self.prepares:
-            self.model.prepare(rows, out=self._cache[slot])  # written in place
+            pending = True
         else:
             self._cache[slot] = rows
         self._valid[slot * self.n_lengths : (slot + 1) * self.n_lengths] = valid
         self._next_end = end + 1
         self._held = min(self._held + 1, self.n_ends)
+        return rows, pending
+
+    def _slot(self, end: int) -> np.ndarray:
+        """The cache slot of the prepared rows of `end` (the cache exists once a frame was stored)."""
+        assert self._cache is not None
+        return self._cache[end % self.n_ends]
+
+    def _gather(self, end: int) -> tuple[np.ndarray | None, np.ndarray, int]:
+        """The cached rows of the segments ending at `end - lag` that can be rated (None if none is yet),
+        which those are among the `n_segments`, and how many were skipped."""
         e0 = end - self.max_shift
-        empty = np.empty(0, dtype=np.int64)
         if self._held < self.n_ends:
-            return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), np.empty(0), 0)
-        idx = self._gather[e0 % self.n_ends]
+            return None, np.zeros(self.n_segments, dtype=bool), 0
+        idx = self._gather_at[e0 % self.n_ends]
         ok = self._valid[self._rows[e0 % self.n_ends]].all(axis=1) & (e0 + self._offsets - self.max_shift >= 0)
         n_skip = int(self.n_segments - ok.sum())
         self.n_skipped += n_skip
         if not ok.any():
-            return ScoredFrame(e0, empty, np.empty((0, 4, 3), np.float32), np.empty(0), n_skip)
+            return None, ok, n_skip
         assert self._flat is not None  # allocated with the cache on the first frame
-        X = np.take(self._flat, idx[ok], axis=0)  # [B, N, K] prepared rows (or [B, N, F] feature rows)
-        rated = self.model.rate_prepared(X) if self.prepares else self.model.rate(X)
+        return np.take(self._flat, idx[ok], axis=0), ok, n_skip  # [B, N, K] prepared rows (or [B, N, F] rows)
+
+    def _scored(self, end: int, rated: np.ndarray | None, ok: np.ndarray, n_skip: int) -> ScoredFrame:
+        """The ScoredFrame of the segments ending at `end - lag`, from the model's summed ratings of the `ok` ones."""
+        e0 = end - self.max_shift
+        if rated is None:
+            return ScoredFrame(e0, np.empty(0, dtype=np.int64), np.empty((0, 4, 3), np.float32), np.empty(0), n_skip)
         ratings = np.asarray(rated, dtype=np.float32) / np.float32(len(self.shifts))
         starts = (e0 + self._offsets[ok]).astype(np.int64)
         weights = classify(ratings, vote=self.vote, confidence=self.confidence)
         self.n_rated += len(starts)
         return ScoredFrame(e0, starts, ratings, weights, n_skip)
+
+
+def score_together(scorers: Sequence[IncrementalScorer], end: int, rows: Sequence[np.ndarray]) -> list[ScoredFrame]:
+    """`[sc.score(end, r) for sc, r in zip(scorers, rows)]` for scorers of one model (the limbs that share
+    it), with one model call for every scorer's new rows (`prepare`) and one for every scorer's segments
+    (`rate_prepared`, or `rate`) instead of one each: the same numbers (`tests/test_scorer.py`), a fraction
+    of the calls' overhead."""
+    if not scorers:
+        return []
+    model = scorers[0].model
+    if any(sc.model is not model for sc in scorers):
+        raise InvariantError("score_together: the scorers must share one model")
+    stored = [sc._store(end, r) for sc, r in zip(scorers, rows)]
+    pending = [(sc, r) for sc, (r, wait) in zip(scorers, stored) if wait]
+    if len(pending) == 1:
+        sc, r = pending[0]
+        model.prepare(r, out=sc._slot(end))  # written in place
+    elif pending:
+        first = scorers[0]
+        slot = pending[0][0]._slot(end)
+        n = len(slot)
+        shape = (len(pending) * n, *slot.shape[1:])
+        out = first._joint.get(shape)
+        if out is None:
+            out = first._joint[shape] = np.empty(shape, dtype=np.float32)
+        model.prepare(np.concatenate([r for _, r in pending]), out=out)
+        for j, (sc, _) in enumerate(pending):
+            sc._slot(end)[...] = out[j * n : (j + 1) * n]
+    gathered = [sc._gather(end) for sc in scorers]
+    xs = [x for x, _, _ in gathered if x is not None]
+    rated = None
+    if xs:
+        rated = _rate(model, xs[0] if len(xs) == 1 else np.concatenate(xs), scorers[0].prepares)
+    out_frames, at = [], 0
+    for sc, (x, ok, n_skip) in zip(scorers, gathered):
+        part = None
+        if x is not None:
+            assert rated is not None
+            part, at = rated[at : at + len(x)], at + len(x)
+        out_frames.append(sc._scored(end, part, ok, n_skip))
+    return out_frames
+
+
+def _rate(model, x: np.ndarray, prepares: bool) -> np.ndarray:
+    """The model's summed ratings of the gathered rows `x` [B, N, K] of B segments. One segment is rated beside
+    a copy of itself: onnxruntime's kernel for a single row rounds otherwise than the one for several, and a
+    segment's rating must not depend on how many others are rated with it (`score_together`)."""
+    if len(x) == 1:
+        return _rate(model, np.concatenate((x, x)), prepares)[:1]
+    return model.rate_prepared(x) if prepares else model.rate(x)
 
 
 def _prepares(model) -> bool:
@@ -256,8 +328,7 @@ def score_offline(rows_by_end: np.ndarray, model, *, min_len: int = _SC.min_len,
                 feats.append(X)
         if not segs:
             continue
-        X = np.stack(feats).astype(np.float32)
-        r = np.asarray(model.rate_prepared(X) if prepares else model.rate(X), np.float32) / np.float32(len(shifts))
+        r = np.asarray(_rate(model, np.stack(feats).astype(np.float32), prepares), np.float32) / np.float32(len(shifts))
         w = classify(r, vote=vote, confidence=confidence)
         for s, ws, rs in zip(segs, w, r):
             ratings[(s, e)] = rs

@@ -53,7 +53,7 @@ from livelaban.output.events import Boundary, Event, Segment
 from livelaban.params import check_int, check_number
 from livelaban.segment.histogram import BoundaryHistogram
 from livelaban.segment.rater import Rater
-from livelaban.segment.scorer import MAX_VOTE, IncrementalScorer, ScoredFrame
+from livelaban.segment.scorer import MAX_VOTE, IncrementalScorer, ScoredFrame, score_together
 from livelaban.stage import Picker, Stage
 
 
@@ -69,6 +69,16 @@ def at_rest(extent: float, min_extent: float) -> bool:
     """The rest rule: with `min_extent` > 0, a limb whose distal point's extent is under it neither votes nor
     rates (`Voter.min_extent`)."""
     return min_extent > 0.0 and not extent >= min_extent
+
+
+def _model_groups(voters: Sequence[Voter]) -> list[list[tuple[int, bool]]]:
+    """The voters' scorers by the model they run, in order of first use: lists of (limb, rater or not)."""
+    groups: dict[int, list[tuple[int, bool]]] = {}
+    for i, v in enumerate(voters):
+        groups.setdefault(id(v.scorer.model), []).append((i, False))
+        if v.rater is not None:
+            groups.setdefault(id(v.rater.scorer.model), []).append((i, True))
+    return list(groups.values())
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,6 +147,7 @@ class Segmenter:
         self.voters = tuple(voters)
         self.features = features
         self._check_voters()
+        self._groups = _model_groups(self.voters)
         self._total_weight = sum(v.weight for v in self.voters)
         # the most a rated end lags the frame's newest end (the entries of `_ratings` are in order of the latter)
         self._shift_slack = max(max(v.scorer.max_shift, v.rater.scorer.max_shift if v.rater else 0) for v in self.voters)
@@ -241,19 +252,44 @@ class Segmenter:
     def _rated(self, frame: int, end: int, rows: list[np.ndarray]) -> list[Event]:
         self._last_end = end
         self._rest.clear()
+        scored = self._score(end, rows)
+        votes = []
+        for i, voter in enumerate(self.voters):
+            votes.append(self._vote(i, voter, scored[i, False], rates=voter.rater is None))
+            if voter.rater is not None:
+                rated = scored[i, True]
+                if len(rated.starts) and not self._resting(i, voter, rated.end, voter.rater.scorer.max_shift):
+                    self._keep(rated)
+        cast = [v for v in votes if v is not None]
+        if cast:  # every limb's votes at once: each voting segment's start (times start_weight) and its end
+            at, weights = (np.concatenate(a) for a in zip(*cast))
+            self.histogram.add_many(np.concatenate((at, np.full(weights.size, end - self.scorer.max_shift))),
+                                    np.concatenate((weights * self.start_weight, weights)))
+            if self.provisional_picker is not None:
+                self.end_histogram.add_many(np.full(weights.size, end - self.scorer.max_shift), weights)
         events: list[Event] = []
-        for i, (voter, limb_rows) in enumerate(zip(self.voters, rows)):
-            if voter.rater is None:
-                self._vote(i, voter, voter.scorer.score(end, limb_rows))
-            else:
-                self._vote(i, voter, voter.scorer.score(end, voter.rater.vote_rows(limb_rows)), rates=False)
-                scored = voter.rater.score(end, limb_rows)
-                if len(scored.starts) and not self._resting(i, voter, scored.end, voter.rater.scorer.max_shift):
-                    self._keep(scored)
         if self.provisional_picker is not None:
             events += self._provisional(*self.end_histogram.advance(end), frame)
         events += self._finals(*self.histogram.advance(end), frame)
         return events
+
+    def _score(self, end: int, rows: list[np.ndarray]) -> dict[tuple[int, bool], ScoredFrame]:
+        """Every limb's vote scorer and rater on its rows, those of one model together (`score_together`):
+        (limb, rater) → what it scored."""
+        out: dict[tuple[int, bool], ScoredFrame] = {}
+        for group in self._groups:
+            scorers, parts = [], []
+            for i, rater in group:
+                voter = self.voters[i]
+                if rater:
+                    assert voter.rater is not None  # grouped so
+                    scorers.append(voter.rater.scorer)
+                    parts.append(voter.rater.rows(rows[i]))
+                else:
+                    scorers.append(voter.scorer)
+                    parts.append(rows[i] if voter.rater is None else voter.rater.vote_rows(rows[i]))
+            out.update(zip(group, score_together(scorers, end, parts)))
+        return out
 
     def _resting(self, i: int, voter: Voter, end: int, m: int) -> bool:
         """Whether limb i was at rest (`Voter.min_extent`) over the frames that the segments ending at `end`
@@ -267,22 +303,19 @@ class Segmenter:
             self._rest[key] = at_rest(distal_extent(self._distal[i, frames]), voter.min_extent)
         return self._rest[key]
 
-    def _vote(self, i: int, voter: Voter, scored: ScoredFrame, *, rates: bool = True) -> None:
-        """Add one limb's votes (times its weight) to the histograms and keep its ratings (`rates`)."""
+    def _vote(self, i: int, voter: Voter, scored: ScoredFrame, *,
+              rates: bool = True) -> tuple[np.ndarray, np.ndarray] | None:
+        """One limb's votes: the starts of its voting segments and their weights (times the limb's weight),
+        None when none votes; and its ratings kept (`rates`)."""
         if len(scored.starts) and self._resting(i, voter, scored.end, voter.scorer.max_shift):
-            return  # the limb was at rest over every frame these segments can read: no vote, no Effort
-        voted = scored.weights > 0
-        if voted.any():
-            weights = scored.weights[voted]
-            if voter.weight != 1.0:
-                weights = weights * voter.weight
-            # each voting segment votes at its start (times start_weight) and at the end
-            frames = np.concatenate((scored.starts[voted], np.full(weights.size, scored.end, np.int64)))
-            self.histogram.add_many(frames, np.concatenate((weights * self.start_weight, weights)))
-            if self.provisional_picker is not None:
-                self.end_histogram.add_many(frames[weights.size :], weights)
+            return None  # the limb was at rest over every frame these segments can read: no vote, no Effort
         if rates and len(scored.starts):
             self._keep(scored)
+        voted = scored.weights > 0
+        if not voted.any():
+            return None
+        weights = scored.weights[voted]
+        return scored.starts[voted], weights * voter.weight if voter.weight != 1.0 else weights
 
     def _keep(self, scored: ScoredFrame) -> None:
         """Keep rated segments' (condensing − indulging) for the `Segment` events."""
