@@ -427,6 +427,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the share of the arm's mis-cut training sessions spliced from pieces of the real recordings "
                         "(--data; never cmu86), each stylised with a known Effort and joined without a hold "
                         "(default 0, the shipped vote model); an experiment")
+    p.add_argument("--miscut-sessions", type=int, metavar="N",
+                   help="how many generated sessions the variant nets learn boundaries from (default: 8, 1 with "
+                        "--quick; the shares of --flowing and --spliced are of these); an experiment")
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("distill", help="distil the Effort ensemble into one net per factor (model.mode: distilled)")

@@ -87,6 +87,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
               f"real recordings, got {spliced:g}{' for the leg (it has no spliced sessions)' if args.limb == 'leg' else ''}",
               file=sys.stderr)
         return 2
+    if args.miscut_sessions is not None and args.miscut_sessions < 0:
+        print(f"livelaban train: --miscut-sessions takes a count >= 0, got {args.miscut_sessions}", file=sys.stderr)
+        return 2
     default = "emote,warp,dynamics" if args.rating else "emote"
     args.methods = _methods("train", default if args.methods is None else args.methods)
     if args.methods is None:
@@ -124,6 +127,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         bar.update(done - bar.n)
 
     settings = replace(QUICK if args.quick else FULL, methods=args.methods, arm_flowing=flowing, arm_spliced=spliced)
+    if args.miscut_sessions is not None:
+        settings = replace(settings, miscut_sessions=args.miscut_sessions)
     result = train(seed=args.seed, quick=args.quick, progress=progress, limb=args.limb, bases=bases,
                    settings=settings, splice_bases=pieces)
     bar.close()

@@ -165,6 +165,8 @@ def test_train_spliced_refuses_what_it_cannot_do(tmp_path, capsys):
     assert main(["train", "--quick", "--spliced", "0.5", "--data", str(tmp_path / "nowhere"), "-o", str(out)]) == 2
     err = capsys.readouterr().err
     assert "--spliced needs the real recordings" in err and "nowhere" in err
+    assert main(["train", "--quick", "--miscut-sessions", "-1", "-o", str(out)]) == 2
+    assert "--miscut-sessions takes a count >= 0" in capsys.readouterr().err
     assert not out.exists()
 
 
@@ -182,12 +184,14 @@ def test_spliced_sessions_of_the_shared_recordings_never_use_86_01():
 
 @needs_data
 def test_train_spliced_flag(tmp_path):
-    """`livelaban train --quick --spliced 1`: the one arm session is spliced from the shared recordings, the
-    report says so and checks the arm on sessions with holds and spliced ones apart."""
+    """`livelaban train --quick --spliced 0.5 --miscut-sessions 2`: one of the two arm sessions is spliced from
+    the shared recordings, the report says so and checks the arm on sessions with holds and spliced ones apart."""
     out = tmp_path / "s.onnx"
-    assert main(["train", "--quick", "--seed", "0", "--spliced", "1", "--data", str(DATA), "-o", str(out)]) == 0
+    assert main(["train", "--quick", "--seed", "0", "--spliced", "0.5", "--miscut-sessions", "2", "--data", str(DATA),
+                 "-o", str(out)]) == 0
     rep = json.loads((tmp_path / "s-report.json").read_text())
-    assert rep["settings"]["arm_spliced"] == 1.0 and rep["spliced_sessions"] == [0]
+    assert rep["settings"]["arm_spliced"] == 0.5 and rep["settings"]["miscut_sessions"] == 2
+    assert rep["spliced_sessions"] == [0]  # of the two sessions, the first is spliced, the second has holds
     assert [c.get("spliced", False) for c in rep["check_sessions"]] == [False, True]
     assert set(rep["check_auc"]) == {"holds", "spliced"} and "flowing_sessions" not in rep
     assert rep["spliced_from"]["pieces"] > 20 and not any("cmu86" in r for r in rep["spliced_from"]["recordings"])
