@@ -136,6 +136,33 @@ def test_quick_distillation_is_deterministic_per_seed(tmp_path, capsys):
     assert "--methods takes a comma-separated list of emote, warp, dynamics" in capsys.readouterr().err
 
 
+def test_choose_inputs_takes_the_columns_that_span_the_rest():
+    rng = np.random.default_rng(5)
+    a, b, c = rng.normal(size=(3, 2000))
+    x = np.stack([a, 3 * a + 1, b, 2 * b + 1e-3 * rng.normal(size=2000), c, a + b], axis=1)
+    chosen = D.choose_inputs(x, 3)  # columns 0-1 are one direction, 2-3 almost one, 5 lies in the span of 0 and 2
+    # one column of each of the three independent directions: never both copies of a (0, 1), nor of b (2, 3)
+    assert len(chosen) == 3 and list(chosen) == sorted(chosen)
+    assert not {0, 1} <= set(chosen.tolist()) and not {2, 3} <= set(chosen.tolist())
+    with pytest.raises(ValueError, match="n_inputs must be in 1..6"):
+        D.choose_inputs(x, 7)
+
+
+def test_a_student_on_fewer_inputs_reads_only_those(ensemble):
+    from dataclasses import replace
+
+    data, _ = EffortModel.read_bytes(None)
+    result = D.distill(ensemble, data, seed=0, settings=replace(D.QUICK, n_inputs=12))
+    student = EffortModel.from_bytes(result.model)
+    assert len(student.feature_index) == 12 and set(student.feature_index) <= set(ensemble.feature_index)
+    assert result.report["distill_settings"]["n_inputs"] == 12 and result.report["inputs_pca"] <= 12
+    # the feature stream of the live loop computes the student's 12 features, and the scorer rates with them
+    assert result.report["agreement"]["held_out"][0]["n"] > 10_000
+    every = D.distill(ensemble, data, seed=0, settings=D.QUICK)  # all inputs: the settings' entry is left out
+    assert "n_inputs" not in every.report["distill_settings"]
+    assert len(EffortModel.from_bytes(every.model).feature_index) == len(ensemble.feature_index)
+
+
 def test_a_model_of_other_methods_is_distilled_on_their_takes():
     """`livelaban distill --methods`: the takes of each stylisation method the teacher was trained with
     (here `dynamics` alone, on synthetic bases), normalised as the training normalises them."""

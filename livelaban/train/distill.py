@@ -29,10 +29,11 @@ from __future__ import annotations
 import hashlib
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import scipy.linalg
 
 from livelaban.capture.normalize import normalize_offline
 from livelaban.effort.model import EffortModel
@@ -81,6 +82,7 @@ class DistillSettings:
     min_len: int = 20
     max_len: int = 100
     confidence: float = 0.2  # the vote threshold the agreement is measured at (scorer.confidence)
+    n_inputs: int = 0  # features the student reads: 0, all its teacher's; k, the k that span them best (choose_inputs)
 
 
 FULL = DistillSettings()
@@ -234,6 +236,18 @@ def distill_set(model, *, seed: int, settings: DistillSettings = FULL, sessions:
     return DistillSet(x, np.concatenate(ys), np.concatenate(ss), np.concatenate(es), np.concatenate(src), counts)
 
 
+def choose_inputs(x: np.ndarray, k: int) -> np.ndarray:
+    """The k columns of `x` [m, F] (ascending) that span its standardised, centred columns best: the first k
+    pivots of a QR decomposition with column pivoting (the greedy column subset selection: each pivot is the
+    column with the most variance left after projecting out those chosen before it)."""
+    if not 1 <= k <= x.shape[1]:
+        raise ValueError(f"n_inputs must be in 1..{x.shape[1]} (the teacher's features), got {k}")
+    mean, scale = _standardise_fit(x)
+    z = (x - mean) / scale
+    _, _, pivots = scipy.linalg.qr(z - z.mean(axis=0), mode="economic", pivoting=True)
+    return np.sort(pivots[:k]).astype(np.int64)
+
+
 def fit_distilled(data: DistillSet, *, seed: int, settings: DistillSettings = FULL,
                   progress: Progress | None = None) -> list[FactorModel]:
     """One net per factor on the unshifted features, fitted to the ensemble's mean ratings (soft targets);
@@ -315,10 +329,22 @@ def distill(model, model_bytes: bytes, *, seed: int = 0, settings: DistillSettin
         raise ValueError(f"{model.source} has {model.n_variants} variant: already distilled? (distil an ensemble)")
     default_sessions, default_takes = sources(limb_of(model), s, methods, bases)
     sessions, takes = sessions or default_sessions, takes or default_takes
-    clock: dict[str, float] = {}
     t0 = time.perf_counter()
     data = distill_set(model, seed=seed, settings=s, sessions=sessions, takes=takes, progress=progress)
-    clock["set_s"] = time.perf_counter() - t0
+    return distill_on(model, model_bytes, data, seed=seed, settings=s, sessions=sessions, methods=methods,
+                      progress=progress, clock={"set_s": time.perf_counter() - t0})
+
+
+def distill_on(model, model_bytes: bytes, data: DistillSet, *, seed: int, settings: DistillSettings,
+               sessions: SessionSource, methods: tuple[str, ...] = ("emote",), progress: Progress | None = None,
+               clock: dict[str, float] | None = None) -> DistillResult:
+    """`distill`'s steps after the distillation set `data` of `model`: the student's inputs
+    (`settings.n_inputs`), its nets, the agreement on held-out `sessions` and the export (`clock` gathers
+    the timings)."""
+    s = settings
+    clock = dict(clock or {})
+    inputs = np.arange(data.x.shape[1]) if not s.n_inputs else choose_inputs(data.x, s.n_inputs)
+    data = replace(data, x=data.x[:, inputs])
     t0 = time.perf_counter()
     factors = fit_distilled(data, seed=seed, settings=s, progress=progress)
     clock["fit_s"] = time.perf_counter() - t0
@@ -327,14 +353,16 @@ def distill(model, model_bytes: bytes, *, seed: int = 0, settings: DistillSettin
     name = model.source if model.source.endswith("(shipped)") else Path(model.source).name
     teacher = {"source": name, "sha256": hashlib.sha256(model_bytes).hexdigest(),
                "n_variants": int(model.n_variants), "seed": model.meta.get("seed")}  # fmt: skip
-    meta = {"mode": MODE, "limb": limb_of(model), "teacher": teacher, "distill_settings": asdict(s),
+    kept = {k: v for k, v in asdict(s).items() if k != "n_inputs" or v}  # all inputs: the metadata as before
+    meta = {"mode": MODE, "limb": limb_of(model), "teacher": teacher, "distill_settings": kept,
             "distill_counts": data.counts, "inputs_pca": int(factors[0].components.shape[1])}  # fmt: skip
     if tuple(methods) != ("emote",):
         meta["methods"] = list(methods)
 
     def export(extra: dict) -> bytes:  # one variant: the projection folded into the first layer (train/fold.py)
         return fold_single_variant(build_ensemble(
-            factors, feature_names=list(model.feature_names), feature_index=model.feature_index,
+            factors, feature_names=[model.feature_names[i] for i in inputs],
+            feature_index=np.asarray(model.feature_index)[inputs],
             shifts=np.zeros((1, 2), np.int64), seed=seed, rate_hz=model.rate_hz, extra={**meta, **extra}))
 
     t0 = time.perf_counter()
