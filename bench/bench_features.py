@@ -12,6 +12,8 @@ its voter's selection, as the live loop computed them before one stream took eve
 kind (the two arms, the two legs) and one `FeatureStream` of every limb (a selection per limb, what the live
 loop computes now), on the recording's
 normalised model frames of the four limbs, with `config.yaml`'s models for `--mode`; both give the same bits.
+With `--widths 0,80,40,10` it times instead one stream of every limb with each limb's selection cut to a
+seeded random k of its own features, alternating: how the cost follows the number of features.
 """
 
 from __future__ import annotations
@@ -73,6 +75,8 @@ def limbs(args) -> None:
                 for ix in of_kind]
     print(f"{args.file}: {len(points)} model frames of {', '.join(chain.limbs.names)}; model.mode {args.mode}; "
           f"features per limb {[len(s) for s in selects]}, {one.plan.n_sel} in all; {one.min_len}..{one.max_len}")
+    if args.widths:
+        return by_width(args, one, points)
     for p in points[:300]:  # warm-up: the first streams of a process pay for growing the heap
         [s.push(p[i]) for i, s in enumerate(own)], [s.push(p[ix]) for ix, s in zip(of_kind, per_kind)], one.push(p)
     for rnd in range(args.rounds):
@@ -92,6 +96,29 @@ def limbs(args) -> None:
                   f"mean {w.mean():.3f} ms, CPU mean {c.mean():.3f} ms per model frame")
 
 
+def by_width(args, one, points) -> None:
+    """One stream of every limb with each limb's selection cut to a seeded random k of its features (0: all),
+    alternating rounds: how the stream's cost follows the features it computes."""
+    rng = np.random.default_rng(args.seed)
+    streams = []
+    for k in (int(v) for v in args.widths.split(",")):
+        sel = [s if k == 0 else np.sort(rng.choice(s, min(k, len(s)), replace=False)) for s in one.selects]
+        streams.append((k, F.FeatureStream(select=sel, min_len=one.min_len, max_len=one.max_len)))
+    for p in points[:300]:  # warm-up
+        [fs.push(p) for _, fs in streams]
+    for rnd in range(args.rounds):
+        for k, fs in streams:
+            fs.reset()
+            wall = []
+            for p in points:
+                t0 = time.perf_counter()
+                fs.push(p)
+                wall.append(time.perf_counter() - t0)
+            w = np.array(wall[200:]) * 1e3
+            print(f"round {rnd + 1}, {k or 'all':>4} features per limb: {fs.n_features} in all, block width "
+                  f"{fs._width}: wall p50 {np.median(w):.3f} mean {w.mean():.3f} ms per model frame")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=600)
@@ -101,6 +128,8 @@ def main() -> None:
     ap.add_argument("--file", default="../shared/data/cmu86/86_01.amc", help="--limbs: the recording")
     ap.add_argument("--mode", choices=["ensemble", "distilled"], default="distilled", help="--limbs: model.mode")
     ap.add_argument("--rounds", type=int, default=3, help="--limbs: rounds of each, alternating")
+    ap.add_argument("--widths", help="--limbs: instead, one stream with each limb's selection cut to a random k "
+                    "of its own, for each k of this comma-separated list (0: all)")
     args = ap.parse_args()
     if args.limbs:
         limbs(args)

@@ -169,6 +169,9 @@ def main(argv: list[str] | None = None) -> int:
         print("\nwhere a frame goes (a second run, each stage timed, so slower than the chain above; per model frame)")
         for label, share_ms in _stage_times(chain_factory(cfg, models)(info), frames).items():
             print(f"  {label:<34} {share_ms:6.2f} ms")
+        together, alone = _scoring_together(chain_factory(cfg, models)(info), frames)
+        print(f"scorers of one model together (a call per model, `score_together`) {together:.2f} ms per frame, "
+              f"each limb alone {alone:.2f} ms (least of three passes, alternating, same rows)")
         per_core = budget_ms / np.percentile(ms, 99)
         print(f"whole body ({len(chain.segmenter.voters)} limbs): p99 <= 6 ms: "
               f"{'met' if np.percentile(ms, 99) <= 6 else 'NOT met'}; offline >= 10x: "
@@ -177,6 +180,35 @@ def main(argv: list[str] | None = None) -> int:
     print(f"targets: p99 <= 10 ms per frame: {'met' if np.percentile(ms, 99) <= 10 else 'NOT met'}; "
           f"offline >= 10x real time: {'met' if duration_s / total_s >= 10 else 'NOT met'}")
     return 0
+
+
+def _scoring_together(chain, frames, passes: int = 3) -> tuple[float, float]:
+    """ms per model frame of the segmenter's scoring (every vote scorer and rater) on the rows the chain's
+    stream gave on `frames`: the scorers of one model together, as the segmenter groups them, and each alone
+    (a model call per limb); the least of `passes` passes of each, alternating."""
+    seg = chain.segmenter
+    score, groups, inputs = seg._score, seg._groups, []
+
+    def record(end, rows):
+        inputs.append((end, [r.copy() for r in rows]))
+        return score(end, rows)
+
+    object.__setattr__(seg, "_score", record)
+    for f in frames:
+        chain.process(f)
+    spent: dict[str, list[float]] = {"together": [], "alone": []}
+    for _ in range(passes):
+        for name, grouped in (("together", groups), ("alone", [[k] for g in groups for k in g])):
+            for v in seg.voters:
+                v.scorer.reset()
+                if v.rater is not None:
+                    v.rater.reset()
+            seg._groups = grouped
+            t0 = time.perf_counter()
+            for end, rows in inputs:
+                score(end, rows)
+            spent[name].append((time.perf_counter() - t0) / max(len(inputs), 1) * 1e3)
+    return min(spent["together"]), min(spent["alone"])
 
 
 def _stage_times(chain, frames) -> dict[str, float]:
