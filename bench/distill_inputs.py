@@ -5,7 +5,8 @@ cost per frame, for students reading k of their teacher's features (`DistillSett
     python bench/distill_inputs.py [--teacher PATH] [--k 40,60,0] [--sessions 6] [--max-iter 300]
                                    [--methods emote,warp,dynamics] [--out-dir DIR]
 
-`--k 0` is the student on all its teacher's features (the shipped students' settings). For each k it prints
+`--k 0` is the student on all its teacher's features (the shipped students' settings); `--rank qr,weights`
+compares the two ways of choosing k (`DistillSettings.input_rank`). For each k it prints
 the vote agreement and per-factor class agreement with the teacher on the held-out sessions
 (`DistillSettings.check_sessions`), the fit time, and the mean wall time per frame of a one-limb
 `FeatureStream` of the student's selection (lengths 20..100) on the first held-out session (the least of
@@ -62,6 +63,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", help="the teacher's stylisation methods (default: its metadata's)")
     ap.add_argument("--data", type=Path, default=DATA, help="real recordings, for --methods beyond emote")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rank", default="qr", help="how the k inputs are chosen, comma-separated to compare: qr "
+                    "(unsupervised, choose_inputs), weights (a student on all inputs weighs them, weighted_inputs)")
     ap.add_argument("--out-dir", type=Path, help="write each student here")
     args = ap.parse_args(argv)
     data, source = EffortModel.read_bytes(args.teacher or None)
@@ -85,29 +88,31 @@ def main(argv: list[str] | None = None) -> int:
           f"{set_s:.0f} s; {settings.n_sessions} sessions, max_iter {settings.max_iter}, seed {args.seed}\n")
     check_points, _ = sessions(CHECK_SEEDS + 100 * args.seed)
     rows = []
-    for k in (int(v) for v in args.k.split(",")):
-        s = replace(settings, n_inputs=k)
+    runs = [(k, r) for r in args.rank.split(",") for k in (int(v) for v in args.k.split(","))]
+    runs = list(dict.fromkeys((k, r if k else "all") for k, r in runs))  # all inputs once
+    for k, rank in runs:
+        s = replace(settings, n_inputs=k, input_rank=rank if k else "qr")
         result = distill_on(teacher, data, dset, seed=args.seed, settings=s, sessions=sessions, methods=methods,
                             clock={"set_s": set_s})
         student = EffortModel(result.model, source=f"<k={k}>")
         held = result.report["agreement"]["held_out"]
         ms = stream_ms(student.feature_index, check_points, min_len=s.min_len, max_len=s.max_len)
-        rows.append((k or len(teacher.feature_names), student, held, result.report, ms))
+        rows.append((k or len(teacher.feature_names), rank, student, held, result.report, ms))
         if args.out_dir:
             args.out_dir.mkdir(parents=True, exist_ok=True)
-            (args.out_dir / f"student-k{k}.onnx").write_bytes(result.model)
-            (args.out_dir / f"student-k{k}-report.json").write_text(json.dumps(result.report, indent=1) + "\n")
-        print(f"k={k}: fitted in {result.report['timings_s']['fit_s']:.0f} s", file=sys.stderr)
+            (args.out_dir / f"student-k{k}-{rank}.onnx").write_bytes(result.model)
+            (args.out_dir / f"student-k{k}-{rank}-report.json").write_text(json.dumps(result.report, indent=1) + "\n")
+        print(f"k={k} ({rank}): fitted in {result.report['timings_s']['fit_s']:.0f} s", file=sys.stderr)
     factors = ("space", "time", "weight", "flow")
-    print("| inputs | PCA dims | vote agreement (held-out sessions) | class agreement " + " / ".join(factors)
+    print("| inputs | chosen by | PCA dims | vote agreement (held-out sessions) | class agreement " + " / ".join(factors)
           + " | vote precision / recall | stream ms per frame, one limb | fit s |")
-    print("|---|---|---|---|---|---|---|")
-    for k, student, held, report, ms in rows:
+    print("|---|---|---|---|---|---|---|---|")
+    for k, rank, student, held, report, ms in rows:
         votes = ", ".join(f"{h['vote_agreement']:.3f}" for h in held)
         cls = " / ".join(f"{np.mean([h[f]['class_agreement'] for h in held]):.3f}" for f in factors)
         pr = (f"{np.mean([h['vote_precision'] for h in held]):.3f} / "
               f"{np.mean([h['vote_recall'] for h in held]):.3f}")
-        print(f"| {k} | {report['inputs_pca']} | {votes} | {cls} | {pr} | {ms:.2f} | {report['timings_s']['fit_s']:.0f} |")
+        print(f"| {k} | {rank} | {report['inputs_pca']} | {votes} | {cls} | {pr} | {ms:.2f} | {report['timings_s']['fit_s']:.0f} |")
     return 0
 
 

@@ -442,6 +442,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "emote, warp, dynamics (default: the teacher's metadata `methods`, else emote)")
     p.add_argument("--data", metavar="DIR", help="the real recordings warp and dynamics stylise (as in train)")
     p.add_argument("--no-real", action="store_true", help="stylise synthetic base motions only")
+    p.add_argument("--inputs", type=int, default=0, metavar="K",
+                   help="the student reads K of the teacher's features (default 0: all, the shipped students)")
+    p.add_argument("--rank", choices=["weights", "qr"], default="weights",
+                   help="with --inputs, how the K are chosen: by a student on all inputs' first-layer weights "
+                        "(default) or by a column-pivoted QR of the features")
     p.set_defaults(func=_cmd_distill)
     return parser
 

@@ -161,6 +161,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _cmd_distill(args: argparse.Namespace) -> int:
     import json
+    from dataclasses import replace
 
     import livelaban
     from livelaban.effort.model import EffortModel
@@ -184,7 +185,14 @@ def _cmd_distill(args: argparse.Namespace) -> int:
         print(f"livelaban distill: no real recordings at {folder} (the takes of warp and dynamics stylise pieces "
               "of them); pass --data DIR, or --no-real for synthetic bases only", file=sys.stderr)
         return 2
-    result = distill(teacher, data, seed=args.seed, settings=QUICK if args.quick else FULL, methods=args.methods,
+    settings = QUICK if args.quick else FULL
+    inputs = getattr(args, "inputs", 0)
+    if not 0 <= inputs <= len(teacher.feature_names):
+        print(f"livelaban distill: --inputs takes 0 (all) to {len(teacher.feature_names)} (the teacher's features), "
+              f"got {inputs}", file=sys.stderr)
+        return 2
+    settings = replace(settings, n_inputs=inputs, input_rank=getattr(args, "rank", "weights") if inputs else "qr")
+    result = distill(teacher, data, seed=args.seed, settings=settings, methods=args.methods,
                      bases=bases or (),
                      progress=lambda stage, done, total: print(f"livelaban distill: {stage}", file=sys.stderr))
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -148,19 +148,49 @@ def test_choose_inputs_takes_the_columns_that_span_the_rest():
         D.choose_inputs(x, 7)
 
 
-def test_a_student_on_fewer_inputs_reads_only_those(ensemble):
+def test_weighted_inputs_keeps_the_inputs_the_nets_lean_on():
+    from livelaban.train.export import FactorModel
+    from livelaban.train.mlp import MLP
+
+    rng = np.random.default_rng(2)
+    d, h = 6, 4
+    factors = []
+    for g in range(4):  # inputs 1 and 4 carry big first-layer weights in every factor, input 2 in one only
+        w1 = rng.normal(0, 0.1, (1, d, h))
+        w1[0, [1, 4]] *= 30
+        if g == 2:
+            w1[0, 2] *= 40  # about half the weight of 1 and 4 summed over the factors, far more than the rest
+        factors.append(FactorModel(np.arange(d), np.zeros(d), np.ones(d), np.eye(d),
+                                   MLP(w1, np.zeros((1, h)), rng.normal(size=(1, h, 3)), np.zeros((1, 3)))))
+    assert D.weighted_inputs(factors, 2).tolist() == [1, 4]
+    assert D.weighted_inputs(factors, 3).tolist() == [1, 2, 4]
+    with pytest.raises(ValueError, match="n_inputs must be in 1..6"):
+        D.weighted_inputs(factors, 0)
+
+
+def test_a_student_on_fewer_inputs_reads_only_those(ensemble, tmp_path, capsys):
+    out = tmp_path / "k12.onnx"
+    assert main(["distill", "--quick", "--inputs", "12", "--out", str(out)]) == 0  # chosen by weight (default)
+    student = EffortModel.load(out)
+    report = json.loads((tmp_path / "k12-report.json").read_text())
+    assert len(student.feature_index) == 12 and set(student.feature_index) <= set(ensemble.feature_index)
+    assert report["distill_settings"]["n_inputs"] == 12 and report["distill_settings"]["input_rank"] == "weights"
+    assert report["inputs_pca"] <= 12
+    # the feature stream of the live loop computes the student's 12 features, and the scorer rates with them
+    assert report["agreement"]["held_out"][0]["n"] > 10_000
+    data, _ = EffortModel.read_bytes(None)
     from dataclasses import replace
 
-    data, _ = EffortModel.read_bytes(None)
-    result = D.distill(ensemble, data, seed=0, settings=replace(D.QUICK, n_inputs=12))
-    student = EffortModel.from_bytes(result.model)
-    assert len(student.feature_index) == 12 and set(student.feature_index) <= set(ensemble.feature_index)
-    assert result.report["distill_settings"]["n_inputs"] == 12 and result.report["inputs_pca"] <= 12
-    # the feature stream of the live loop computes the student's 12 features, and the scorer rates with them
-    assert result.report["agreement"]["held_out"][0]["n"] > 10_000
-    every = D.distill(ensemble, data, seed=0, settings=D.QUICK)  # all inputs: the settings' entry is left out
-    assert "n_inputs" not in every.report["distill_settings"]
+    by_qr = D.distill(ensemble, data, seed=0, settings=replace(D.QUICK, n_inputs=12, input_rank="qr"))
+    assert len(EffortModel.from_bytes(by_qr.model).feature_index) == 12
+    assert set(EffortModel.from_bytes(by_qr.model).feature_index) != set(student.feature_index)
+    every = D.distill(ensemble, data, seed=0, settings=D.QUICK)  # all inputs: the settings' entries are left out
+    assert not {"n_inputs", "input_rank"} & set(every.report["distill_settings"])
     assert len(EffortModel.from_bytes(every.model).feature_index) == len(ensemble.feature_index)
+    assert main(["distill", "--quick", "--inputs", "999", "--out", str(tmp_path / "x.onnx")]) == 2
+    assert "--inputs takes 0 (all) to 159" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="input_rank must be"):
+        D.distill(ensemble, data, seed=0, settings=replace(D.QUICK, n_inputs=12, input_rank="random"))
 
 
 def test_a_model_of_other_methods_is_distilled_on_their_takes():

@@ -82,7 +82,8 @@ class DistillSettings:
     min_len: int = 20
     max_len: int = 100
     confidence: float = 0.2  # the vote threshold the agreement is measured at (scorer.confidence)
-    n_inputs: int = 0  # features the student reads: 0, all its teacher's; k, the k that span them best (choose_inputs)
+    n_inputs: int = 0  # features the student reads: 0, all its teacher's; k, k of them (`input_rank`)
+    input_rank: str = "qr"  # how the k are chosen: "qr" (choose_inputs) or "weights" (weighted_inputs)
 
 
 FULL = DistillSettings()
@@ -248,6 +249,16 @@ def choose_inputs(x: np.ndarray, k: int) -> np.ndarray:
     return np.sort(pivots[:k]).astype(np.int64)
 
 
+def weighted_inputs(factors: list[FactorModel], k: int) -> np.ndarray:
+    """The k inputs (ascending) that weigh most in a student fitted on all of them: by the norm, over every
+    factor's hidden units, of the first-layer weights each standardised input carries (PCA folded in)."""
+    n = len(factors[0].columns)
+    if not 1 <= k <= n:
+        raise ValueError(f"n_inputs must be in 1..{n} (the teacher's features), got {k}")
+    weight = sum(np.sum((f.components @ f.nets.w1[0]) ** 2, axis=1) for f in factors)
+    return np.sort(np.argsort(-np.asarray(weight), kind="stable")[:k]).astype(np.int64)
+
+
 def fit_distilled(data: DistillSet, *, seed: int, settings: DistillSettings = FULL,
                   progress: Progress | None = None) -> list[FactorModel]:
     """One net per factor on the unshifted features, fitted to the ensemble's mean ratings (soft targets);
@@ -343,7 +354,13 @@ def distill_on(model, model_bytes: bytes, data: DistillSet, *, seed: int, settin
     the timings)."""
     s = settings
     clock = dict(clock or {})
-    inputs = np.arange(data.x.shape[1]) if not s.n_inputs else choose_inputs(data.x, s.n_inputs)
+    if s.input_rank not in ("qr", "weights"):
+        raise ValueError(f"input_rank must be 'qr' or 'weights', got {s.input_rank!r}")
+    inputs = np.arange(data.x.shape[1])
+    if s.n_inputs and s.input_rank == "weights":  # a student on all inputs first, to weigh them
+        inputs = weighted_inputs(fit_distilled(data, seed=seed, settings=s), s.n_inputs)
+    elif s.n_inputs:
+        inputs = choose_inputs(data.x, s.n_inputs)
     data = replace(data, x=data.x[:, inputs])
     t0 = time.perf_counter()
     factors = fit_distilled(data, seed=seed, settings=s, progress=progress)
@@ -353,7 +370,8 @@ def distill_on(model, model_bytes: bytes, data: DistillSet, *, seed: int, settin
     name = model.source if model.source.endswith("(shipped)") else Path(model.source).name
     teacher = {"source": name, "sha256": hashlib.sha256(model_bytes).hexdigest(),
                "n_variants": int(model.n_variants), "seed": model.meta.get("seed")}  # fmt: skip
-    kept = {k: v for k, v in asdict(s).items() if k != "n_inputs" or v}  # all inputs: the metadata as before
+    # all inputs: the metadata as before
+    kept = {k: v for k, v in asdict(s).items() if s.n_inputs or k not in ("n_inputs", "input_rank")}
     meta = {"mode": MODE, "limb": limb_of(model), "teacher": teacher, "distill_settings": kept,
             "distill_counts": data.counts, "inputs_pca": int(factors[0].components.shape[1])}  # fmt: skip
     if tuple(methods) != ("emote",):
