@@ -19,9 +19,13 @@ gesture-level intervals (`bench/run_results.py`'s truth; a check, never tuned on
 
     python bench/spliced_sessions.py --model A.onnx --model B.onnx [--sessions 3] [--duration-s 75]
         [--seeds 1 2 3 4] [--shipped]
+    python bench/spliced_sessions.py --joins [--sessions 3]
 
 Each `--model` is an arm ensemble (a column named by its file name); `--shipped` adds the shipped one first.
-Run it on one core (`taskset -c 0`): every model and recording runs in this one process.
+Run it on one core (`taskset -c 0`): every model and recording runs in this one process. `--joins` (no model)
+describes the pieces and the held-out spliced sessions instead: per recording its pieces, where their
+shoulder lies about the sternum (the median of the pieces' medians) and their fastest wrist; per session the wrist's speed near the joins (within 10
+frames of a transition) against inside the pieces, and at the transitions.
 """
 
 from __future__ import annotations
@@ -59,6 +63,31 @@ def _held_out(kind: str, seed: int, duration_s: float, pieces):
     return rec, transitions(bounds)
 
 
+def joins(pieces, sessions: int, duration_s: float) -> None:
+    """The `--joins` tables (arm lengths, and arm lengths per second of the normalised model points)."""
+    from livelaban.train.session import recording_points
+    from livelaban.train.splice import recording_of, splice_session
+
+    print(f"## The pieces of the spliced sessions ({len(pieces)}, from {DATA})\n")
+    print("| recording | pieces | shoulder about the sternum, median (x / y / z) | fastest wrist |")
+    print("|---|---|---|---|")
+    for rec in sorted({recording_of(p.name) for p in pieces}):
+        mine = [p.points for p in pieces if recording_of(p.name) == rec]
+        sho = np.array([np.median(p[:, 2] - p[:, 3], axis=0) for p in mine])
+        fast = max(float(np.linalg.norm(np.diff(p[:, 0], axis=0), axis=1).max()) * 30.0 for p in mine)
+        print(f"| {rec} | {len(mine)} | {' / '.join(f'{v:+.2f}' for v in np.median(sho, axis=0))} | {fast:.1f} |")
+    print(f"\n## The joins of held-out spliced sessions (seeds {SEEDS}..{SEEDS + sessions - 1}, {duration_s:g} s)\n")
+    print("| seed | pieces | wrist speed p95 near joins / inside | median at a transition | near joins, p10 |")
+    print("|---|---|---|---|---|")
+    for i in range(sessions):
+        rec, trans, strokes = splice_session(pieces, seed=SEEDS + i, duration_s=duration_s)
+        w = np.linalg.norm(np.diff(recording_points(rec)[:, 0], axis=0), axis=1) * 30.0
+        t = np.array(trans[1:-1])
+        near = np.abs(np.arange(len(w))[:, None] - t[None]).min(axis=1) <= 10
+        print(f"| {SEEDS + i} | {len(strokes)} | {np.percentile(w[near], 95):.2f} / {np.percentile(w[~near], 95):.2f} "
+              f"| {np.median(w[t]):.2f} | {np.percentile(w[near], 10):.2f} |")
+
+
 def _finals(url: str, cfg, models, truth: list[int]) -> tuple[float, float, int]:
     """F1 at ±0.5 s, mean error of matched pairs (frames) and the count of the pipeline's final boundaries."""
     from livelaban.evaluate import boundary_scores
@@ -87,9 +116,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sessions", type=int, default=3, help="held-out sessions of each kind (default 3)")
     ap.add_argument("--duration-s", type=float, default=75.0)
     ap.add_argument("--seeds", type=int, nargs="*", default=[1, 2, 3, 4], help="the tuning sessions")
+    ap.add_argument("--joins", action="store_true", help="describe the pieces and the spliced sessions' joins")
     args = ap.parse_args(argv)
+    if args.joins:
+        from livelaban.train.realdata import real_arms, real_bases
+
+        if not DATA.is_dir():
+            ap.error(f"--joins needs the real recordings at {DATA}")
+        joins(real_bases(real_arms(DATA)), args.sessions, args.duration_s)
+        return 0
     if not args.model and not args.shipped:
-        ap.error("name a --model (or --shipped)")
+        ap.error("name a --model (or --shipped), or ask for --joins")
     t0 = time.perf_counter()
     base = replace_in(Config(), "model.mode", "ensemble")
     configs = {"shipped": base} if args.shipped else {}

@@ -109,9 +109,9 @@ def test_a_spliced_session_is_seeded_labelled_and_joined_without_a_jump():
     t = np.array(trans[1:-1])
     at_joins = np.abs(np.arange(len(wrist))[:, None] - t[None]).min(axis=1) <= 10
     # the joins move about as fast as the pieces themselves, and the wrist never jumps (butted pieces would
-    # move it by a median 0.6 arm lengths in one frame: 18 arm lengths/s)
+    # move it by the distance between two poses in one frame)
     assert np.percentile(wrist[at_joins], 95) < 1.5 * np.percentile(wrist[~at_joins], 95) and wrist.max() < 10.0
-    # ... and it does not stop there: nine in ten frames near a join move faster than a hold (under 0.05)
+    # ... and it does not stop there: nine in ten frames near a join move faster than 0.05 arm lengths/s
     assert np.percentile(wrist[at_joins], 10) > 0.05
     with pytest.raises(LivelabanError, match="none given"):
         splice_session([], seed=0)
