@@ -10,7 +10,7 @@ Prints, side by side in one run:
 - how many performers fit in real time on one core (33.3 ms / mean, and / p99).
 
     python bench/bench_live.py [--model PATH] [--file replay/demo.c3d] [--threads 1] [--method causal]
-                               [--mode ensemble|distilled]
+                               [--mode ensemble|distilled] [--leg-model PATH] [--rating-model PATH]
 
 With ``--monitor``, it prints instead the live loop's per-frame time (a driver frame's receive to the end of
 its processing, the p99 that `/status` reports) on a real-time replay, without and with the monitor page open
@@ -43,6 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--file", default=str(ROOT / "replay" / "demo.c3d"))
     ap.add_argument("--model", default="", help="ONNX model (default: the shipped one)")
+    ap.add_argument("--leg-model", default="", help="the legs' ONNX model (model.leg_path; default: the shipped one)")
+    ap.add_argument("--rating-model", default="", help="the arms' rating model (model.rating_path; default: shipped)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--method", help="peaks.method of the chain (default: config.yaml's)")
     ap.add_argument("--mode", choices=["ensemble", "distilled"], default="ensemble",
@@ -72,6 +74,7 @@ def main(argv: list[str] | None = None) -> int:
 
     cfg = replace_in(replace_in(Config(), "model.mode", args.mode), "model.path", args.model)
     cfg = replace_in(cfg, "model.threads", args.threads)
+    cfg = replace_in(replace_in(cfg, "model.leg_path", args.leg_model), "model.rating_path", args.rating_model)
     cfg = replace_in(cfg, "model.rating", args.rating)
     cfg = replace_in(cfg, "markers.limbs", list(LIMBS) if args.limbs == "all" else args.limbs.split(","))
     if args.method:
