@@ -75,18 +75,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.rating and args.limb == "leg":
         print("livelaban train: --rating distils an arm model (there is no leg rating model)", file=sys.stderr)
         return 2
-    flowing = args.flowing
-    if not 0.0 <= flowing <= 1.0 or (flowing > 0 and args.limb == "leg"):
-        print(f"livelaban train: --flowing takes the share in [0, 1] of the arm's training sessions that flow, got "
-              f"{flowing:g}{' for the leg (its sessions always alternate)' if args.limb == 'leg' else ''}",
-              file=sys.stderr)
-        return 2
-    spliced = args.spliced
-    if not 0.0 <= spliced <= 1.0 or (spliced > 0 and args.limb == "leg"):
-        print(f"livelaban train: --spliced takes the share in [0, 1] of the arm's training sessions spliced from "
-              f"real recordings, got {spliced:g}{' for the leg (it has no spliced sessions)' if args.limb == 'leg' else ''}",
-              file=sys.stderr)
-        return 2
+    flowing, spliced = args.flowing, args.spliced
+    for option, share, what, leg in (("--flowing", flowing, "that flow", "its sessions always alternate"),
+                                     ("--spliced", spliced, "spliced from real recordings", "it has no spliced sessions")):
+        if not 0.0 <= share <= 1.0 or (share > 0 and args.limb == "leg"):
+            print(f"livelaban train: {option} takes the share in [0, 1] of the arm's training sessions {what}, got "
+                  f"{share:g}{f' for the leg ({leg})' if args.limb == 'leg' else ''}", file=sys.stderr)
+            return 2
     if args.miscut_sessions is not None and args.miscut_sessions < 0:
         print(f"livelaban train: --miscut-sessions takes a count >= 0, got {args.miscut_sessions}", file=sys.stderr)
         return 2

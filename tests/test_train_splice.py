@@ -117,16 +117,10 @@ def test_a_spliced_session_is_seeded_labelled_and_joined_without_a_jump():
         splice_session([], seed=0)
 
 
-def test_the_arm_rows_come_from_spliced_sessions_only_when_asked(monkeypatch):
+def test_the_arm_rows_come_from_spliced_sessions_only_when_asked(session_calls):
     """`arm_spliced` 0 (the default, the shipped model): the calls and rows of before; 1: the spliced session's
     gestures and mis-cut candidates, from the pieces given."""
-    calls = []
-
-    def spy(sid, **kw):
-        calls.append((sid, kw))
-        return session_points(sid, **kw)
-
-    monkeypatch.setattr(pipeline, "session_points", spy)
+    calls = session_calls  # (session id, keywords) of each call, still made
     s = replace(QUICK, miscut_sessions=2, miscut_per_session=10)
     shifts, union = shift_grid(1), np.arange(0, 40, 3)
     bases = _bases()
