@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     runs = [(k, r) for r in args.rank.split(",") for k in (int(v) for v in args.k.split(","))]
     runs = list(dict.fromkeys((k, r if k else "all") for k, r in runs))  # all inputs once
     for k, rank in runs:
-        s = replace(settings, n_inputs=k, input_rank=rank if k else "qr")
+        s = replace(settings, n_inputs=k, input_rank=rank if k else settings.input_rank)
         result = distill_on(teacher, data, dset, seed=args.seed, settings=s, sessions=sessions, methods=methods,
                             clock={"set_s": set_s})
         student = EffortModel(result.model, source=f"<k={k}>")

@@ -186,7 +186,7 @@ def _cmd_distill(args: argparse.Namespace) -> int:
         print(f"livelaban distill: --inputs takes 0 (all) to {len(teacher.feature_names)} (the teacher's features), "
               f"got {inputs}", file=sys.stderr)
         return 2
-    settings = replace(settings, n_inputs=inputs, input_rank=getattr(args, "rank", "weights") if inputs else "qr")
+    settings = replace(settings, n_inputs=inputs, input_rank=getattr(args, "rank", settings.input_rank))
     result = distill(teacher, data, seed=args.seed, settings=settings, methods=args.methods,
                      bases=bases or (),
                      progress=lambda stage, done, total: print(f"livelaban distill: {stage}", file=sys.stderr))

@@ -83,7 +83,7 @@ class DistillSettings:
     max_len: int = 100
     confidence: float = 0.2  # the vote threshold the agreement is measured at (scorer.confidence)
     n_inputs: int = 0  # features the student reads: 0, all its teacher's; k, k of them (`input_rank`)
-    input_rank: str = "qr"  # how the k are chosen: "qr" (choose_inputs) or "weights" (weighted_inputs)
+    input_rank: str = "weights"  # how the k are chosen: "weights" (weighted_inputs) or "qr" (choose_inputs)
 
 
 FULL = DistillSettings()
