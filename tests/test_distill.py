@@ -24,11 +24,12 @@ from livelaban.wiring import build_segmenter, load_model, model_points, run_offl
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "replay" / "demo.c3d"
 DISTILLED = Config(model=ModelConfig(mode="distilled"))
-# Floors a little below what the shipped distilled model measured: on held-out session CHECK_SEEDS + 7 (30 s,
-# 66177 candidates) vote agreement 0.909, class agreement 0.866 (space) to 0.931 (flow), effort correlation
-# 0.963 (weight) to 0.982 (space); on the first 40 s of the demo, right arm, F1 at ±0.5 s 0.933 (the
-# ensemble: 0.957; the whole demo: 0.878 and 0.940).
-FLOORS = {"vote_agreement": 0.88, "class_agreement": 0.83, "effort_correlation": 0.94, "demo_f1": 0.88}
+# Floors a little below what the shipped distilled model (80 of the ensemble's inputs, decision 43) measured: on
+# held-out session CHECK_SEEDS + 7 (30 s, 66177 candidates) vote agreement 0.896, class agreement 0.754 (space)
+# to 0.892 (time), effort correlation 0.935 (weight) to 0.977 (time); on the first 40 s of the demo, right arm,
+# F1 at ±0.5 s 0.864 (the ensemble: 0.957; the whole demo: 0.892 and 0.940). The student on all 159 inputs
+# measured 0.909, 0.866 to 0.931 and 0.963 to 0.982 there, and 0.933 on the first 40 s (0.878 on the whole demo).
+FLOORS = {"vote_agreement": 0.88, "class_agreement": 0.73, "effort_correlation": 0.92, "demo_f1": 0.84}
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +52,9 @@ def session():
 def test_shipped_distilled_model_has_one_unshifted_variant(distilled, ensemble):
     assert distilled.mode == "distilled" and ensemble.mode == "ensemble"
     assert distilled.n_variants == 1 and distilled.shifts.tolist() == [[0, 0]]
-    assert distilled.feature_names == ensemble.feature_names  # the ensemble's inputs, read on [s, e] only
+    # 80 of the ensemble's inputs (those its weights lean on most, decision 43), read on [s, e] only
+    assert len(distilled.feature_names) == 80 and set(distilled.feature_names) <= set(ensemble.feature_names)
+    assert distilled.meta["distill_settings"]["n_inputs"] == 80
     assert distilled.meta["teacher"]["n_variants"] == 121 and "agreement" in distilled.meta
     assert "distilled" in distilled.describe()
     seg_d, seg_e = build_segmenter(DISTILLED, distilled), build_segmenter(Config(), ensemble)
