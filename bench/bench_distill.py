@@ -15,14 +15,10 @@ Prints:
    per limb a scorer; one histogram pair and the pickers), fed every limb's model frame, in both modes, alternating over
    `--rounds`: the arm model stands in for the leg's (same format) on different arm streams (the demo's right
    and left arms, then tuning sessions' right arms); and one limb's whole chain as `bench_live.py` times it.
-4. (`--only limbs`) the final boundaries with every limb of `config.yaml` voting, in distilled mode, on the
-   data sets of `bench/run_results.py` (the demo's gesture transitions; CMU 86_01's behaviour and Bonn
-   boundaries where ../shared/data has them): F1 at ±0.5 s and boundaries found, for each pair of arm and
-   leg students `--students ARM,LEG` (repeatable; empty paths: the shipped ones), side by side.
 
     python bench/bench_distill.py [--ensemble PATH] [--distilled PATH] [--sessions 4] [--seeds 1 2 3 4]
-                                  [--limbs 4] [--rounds 2] [--only agreement|segment|cost|limbs]
-                                  [--distilled-confidence C] [--students ARM,LEG ...]
+                                  [--limbs 4] [--rounds 2] [--only agreement|segment|cost]
+                                  [--distilled-confidence C]
 
 Times are wall clock, one core, onnxruntime 1 thread; run it on an idle machine.
 """
@@ -128,34 +124,6 @@ def segment(args, ens, dis) -> None:
     print(f"  {'mean':<10} {'':>5} {'':>4} {'':>4}  {m[0]:12.3f}{'':7}  {m[1]:12.3f}{'':7}  {m[2]:12.3f}")
 
 
-def limbs(args, ens, dis) -> None:
-    """Every limb voting, distilled mode: each pair of students on `bench/run_results.py`'s data sets."""
-    from livelaban.config import Config, replace_in
-    from livelaban.evaluate import boundary_scores
-    from livelaban.output.events import Boundary
-    from livelaban.wiring import load_models, run_offline
-
-    sys.path.insert(0, str(ROOT / "bench"))
-    from run_results import truth_sets
-
-    sets = [s for s in truth_sets() if "stroke" not in s[0]]
-    print(f"\n4. every limb voting ({', '.join(Config().markers.limbs)}), model.mode distilled, final boundaries: "
-          "F1 at ±0.5 s (found / true)")
-    for pair in args.students or [","]:
-        arm, _, leg = pair.partition(",")
-        cfg = replace_in(replace_in(replace_in(Config(), "model.mode", "distilled"), "model.path", arm),
-                         "model.leg_path", leg)
-        models = load_models(cfg)
-        cells = []
-        for name, url, truth in sets:
-            pipe, events = run_offline(url, cfg, models)
-            n = max(c.n_model_frames for c in pipe.chains.values())
-            pred = [e.frame for e in events if isinstance(e, Boundary) and e.status == "final"]
-            f1 = boundary_scores(pred, truth, fps=30.0, n_frames=n)["tolerances"][0.5]["f1"]
-            cells.append(f"{name}: {f1:.3f} ({len(pred)} / {len(truth)})")
-        print(f"  arm {models['arm'].source}, leg {models['leg'].source}\n    " + "\n    ".join(cells))
-
-
 def _streams(n_limbs: int, cfg):
     """`n_limbs` normalised arm streams of equal length (model frames [n, 5, 3])."""
     from livelaban.drivers.formats import read_recording
@@ -238,15 +206,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="*", default=[1, 2, 3, 4], help="tuning sessions segmented")
     ap.add_argument("--limbs", type=int, default=4)
     ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--only", choices=["agreement", "segment", "cost", "limbs"])
-    ap.add_argument("--students", action="append",
-                    help="limbs: an arm and a leg student, ARM,LEG (repeatable; empty: the shipped ones)")
+    ap.add_argument("--only", choices=["agreement", "segment", "cost"])
     ap.add_argument("--distilled-confidence", type=float,
                     help="scorer.confidence in distilled mode (default: config's, as in ensemble mode)")
     args = ap.parse_args(argv)
     ens, dis = _configs(args)
     print(f"ensemble {ens[1]!r}\ndistilled {dis[1]!r}")
-    for part in (agreement, segment, cost, limbs):
+    for part in (agreement, segment, cost):
         if args.only in (None, part.__name__):
             part(args, ens, dis)
             sys.stdout.flush()

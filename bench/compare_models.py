@@ -1,7 +1,8 @@
 """Two arm Effort models side by side: what changing the shipped model does to segmentation and to the Effort
 checks (issue #17 item 5: "gesture-level segmentation no worse than before on the demo and on 86_01").
 
-Per model (each with the shipped leg model, the default config, every limb the file has), in one run:
+Per model (each with the shipped leg model of `--mode`, or the one `--leg` / `--base-leg` names, the default
+config in that mode, every limb the file has), in one run:
 - final boundaries of the whole pipeline (replay at speed 0 → `Pipeline` → `chain_factory`, as `livelaban
   segment`), F1 at ±0.5 s and the mean error of matched pairs (frames) on the demo session, the tuning sessions
   `generate_session(seed=1..4)`, and CMU 86_01 against its Bonn gesture-level and behaviour boundaries
@@ -11,6 +12,11 @@ Per model (each with the shipped leg model, the default config, every limb the f
 - the model's leave-one-method-out table when its report (`<stem>-report.json` beside it) holds one.
 
     python bench/compare_models.py NEW.onnx [--base livelaban/models/effort.onnx] [--seeds 1 2 3 4]
+    python bench/compare_models.py NEW.onnx --mode distilled [--leg NEW_LEG.onnx] [--base OLD.onnx]
+                                   [--base-leg OLD_LEG.onnx]
+
+With `--mode distilled` the models are students (`livelaban distill`) and the base defaults to the shipped
+students.
 """
 
 from __future__ import annotations
@@ -41,16 +47,16 @@ def _recordings(seeds: list[int], tmp: Path) -> list[tuple[str, str, list[int]]]
     return out
 
 
-def _evaluate(model_path: str, seeds: list[int]) -> dict:
-    from livelaban.config import Config
-    from livelaban.effort.model import EffortModel
+def _evaluate(model_path: str, leg_path: str, mode: str, seeds: list[int]) -> dict:
+    from livelaban.config import Config, replace_in
     from livelaban.evaluate import boundary_scores
     from livelaban.output.events import Boundary
     from livelaban.wiring import load_model, run_offline
 
-    cfg = Config()
-    models = {"arm": EffortModel.load(model_path), "leg": load_model(cfg, limb="leg")}
-    out: dict = {"segmentation": {}}
+    cfg = replace_in(replace_in(Config(), "model.mode", mode), "model.path", model_path)
+    cfg = replace_in(cfg, "model.leg_path", leg_path)
+    models = {"arm": load_model(cfg), "leg": load_model(cfg, limb="leg")}
+    out: dict = {"segmentation": {}, "sources": (models["arm"].source, models["leg"].source)}
     with tempfile.TemporaryDirectory() as tmp:
         for name, url, truth in _recordings(seeds, Path(tmp)):
             pipe, events = run_offline(url, cfg, models)
@@ -64,7 +70,10 @@ def _evaluate(model_path: str, seeds: list[int]) -> dict:
         check = descriptor_check(real_arms(DATA, exclude=()), models["arm"])
         out["descriptors"] = {k: v["rho"] for k, v in check["pooled"].items()}
         out["descriptors_86"] = check["per_recording"].get("cmu86/86_01.amc", {}).get("rho", {})
-    report = Path(model_path).with_name(f"{Path(model_path).stem}-report.json")
+    from livelaban.effort.model import shipped_name
+
+    path = Path(model_path) if model_path else ROOT / "livelaban" / "models" / shipped_name(mode)
+    report = path.with_name(f"{path.stem}-report.json")
     if report.exists():
         out["lomo"] = json.loads(report.read_text()).get("leave_one_method_out")
     return out
@@ -73,13 +82,18 @@ def _evaluate(model_path: str, seeds: list[int]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("model", help="the candidate arm model (.onnx)")
-    ap.add_argument("--base", default=str(ROOT / "livelaban" / "models" / "effort.onnx"))
+    ap.add_argument("--base", default="", help="the model to compare with (default: the shipped one of --mode)")
+    ap.add_argument("--mode", choices=["ensemble", "distilled"], default="ensemble", help="model.mode")
+    ap.add_argument("--leg", default="", help="the candidate's leg model (default: the shipped one of --mode)")
+    ap.add_argument("--base-leg", default="", help="the base's leg model (default: the shipped one of --mode)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4])
     args = ap.parse_args(argv)
-    paths = [args.base, args.model]
     with ProcessPoolExecutor(2) as pool:
-        base, new = pool.map(_evaluate, paths, [args.seeds] * 2)
-    print(f"base: {args.base}\nnew:  {args.model}\n")
+        base, new = pool.map(_evaluate, [args.base, args.model], [args.base_leg, args.leg], [args.mode] * 2,
+                             [args.seeds] * 2)
+    for label, r in (("base", base), ("new", new)):
+        print(f"{label + ':':<5} {r['sources'][0]}, leg {r['sources'][1]}")
+    print()
     print("Final boundaries, F1 at ±0.5 s (mean error of matched pairs, frames; boundaries found / true)\n")
     print("| recording | base | new |")
     print("|---|---|---|")
