@@ -172,9 +172,9 @@ def wins(rows: list[dict]) -> list[str]:
             why.append(f"it is more precise ({t[tol]['precision']:.2f} vs {f_ours[tol]['precision']:.2f} at ±{tol:g} s)")
         feats = PEERS[r["name"]].inputs if r["name"] in PEERS else ""
         if feats == "features":
-            why.append("it sees every joint or marker, livelaban one arm")
+            why.append("it sees every joint or marker, livelaban its four limbs (no trunk or head)")
         elif feats == "model":
-            why.append("with the same five points as livelaban, plain wrist speed marks these boundaries better")
+            why.append("on the right arm's five points alone, plain wrist speed marks these boundaries better")
         if r["kind"] == "offline":
             why.append("it is offline: it sees the whole take before placing any boundary")
         elif not math.isnan(r["lag_s"]) and not math.isnan(ours["lag_s"]) and r["lag_s"] < ours["lag_s"]:

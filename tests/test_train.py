@@ -13,6 +13,7 @@ from livelaban.train.selection import (
     pca_components,
     select_factor,
 )
+from livelaban.train.threads import blas_threads, one_blas_thread
 
 
 def test_split_holds_out_whole_performers():
@@ -107,6 +108,26 @@ def test_train_rating_distils_the_ensemble_it_trained(quick_runs, capsys):
     assert json.loads((quick_runs / "effort-quick-report.json").read_text())["methods"]["warp"] > 0
     assert main(["train", "--quick", "--limb", "leg", "--rating", str(quick_runs / "x.onnx")]) == 2
     assert "no leg rating model" in capsys.readouterr().err
+
+
+def test_one_blas_thread_holds_for_the_call_and_is_lifted_after():
+    """Training's BLAS runs on one thread (a seed's bytes must not depend on the core count, decision 44), and
+    only for the call: the live process keeps its threads."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=2, user_api="blas"):
+        inside = one_blas_thread(blas_threads)()
+        after = blas_threads()
+    assert inside and set(inside.values()) == {1}
+    assert set(after) == set(inside) and set(after.values()) == {2}
+
+
+def test_training_reports_the_blas_threads_it_ran_on(quick_runs):
+    """Both quick trainings ran through the CLI on a two-core machine; their reports say one thread each, for
+    numpy's and scipy's OpenBLAS alike (the rating model's distillation too)."""
+    for name in ("a-report.json", "effort-quick-report.json", "r-report.json"):
+        threads = json.loads((quick_runs / name).read_text())["blas_threads"]
+        assert len(threads) >= 1 and set(threads.values()) == {1}, (name, threads)
 
 
 def test_quick_training_report(quick_runs):

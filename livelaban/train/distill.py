@@ -50,6 +50,7 @@ from livelaban.train.segments import segment_features
 from livelaban.train.selection import _standardise_fit, pca_components
 from livelaban.train.session import session_points, transitions
 from livelaban.train.stylise import generate_styled
+from livelaban.train.threads import blas_threads, one_blas_thread
 
 SESSION_SEEDS = 30_000  # distillation session i of seed s: SESSION_SEEDS + 100 * s + i (training: 10_000+, checks: 20_000+)
 CHECK_SEEDS = 40_000  # held-out agreement session i of seed s: CHECK_SEEDS + 100 * s + i
@@ -326,6 +327,7 @@ def _round(obj, digits: int = 4):
     return obj
 
 
+@one_blas_thread
 def distill(model, model_bytes: bytes, *, seed: int = 0, settings: DistillSettings = FULL,
             sessions: SessionSource | None = None, takes: TakeSource | None = None,
             methods: tuple[str, ...] = ("emote",), bases=(),
@@ -346,6 +348,7 @@ def distill(model, model_bytes: bytes, *, seed: int = 0, settings: DistillSettin
                       progress=progress, clock={"set_s": time.perf_counter() - t0})
 
 
+@one_blas_thread
 def distill_on(model, model_bytes: bytes, data: DistillSet, *, seed: int, settings: DistillSettings,
                sessions: SessionSource, methods: tuple[str, ...] = ("emote",), progress: Progress | None = None,
                clock: dict[str, float] | None = None) -> DistillResult:
@@ -393,7 +396,8 @@ def distill_on(model, model_bytes: bytes, data: DistillSet, *, seed: int, settin
     clock["check_s"] = time.perf_counter() - t0
     agree = _round({"fit": fit, "held_out": checks})
     data_bytes = export({"agreement": agree})
-    report = {"seed": seed, **meta, "agreement": agree, "timings_s": _round(clock, 1), "model_bytes": len(data_bytes)}
+    report = {"seed": seed, **meta, "agreement": agree, "timings_s": _round(clock, 1), "model_bytes": len(data_bytes),
+              "blas_threads": blas_threads()}
     return DistillResult(data_bytes, factors, report)
 
 

@@ -1,4 +1,5 @@
-"""The optional extras of training: onnx (export), matplotlib (plots), tqdm (progress), from `livelaban[train]`.
+"""The optional extras of training: onnx (export), matplotlib (plots), tqdm (progress), threadpoolctl (one BLAS
+thread, `train/threads.py`), from `livelaban[train]`.
 
 They are imported where they are used, through `require`, so that the runtime (segmenting with the shipped
 model) never needs them; a missing one is a `LivelabanError` that names what to install.
@@ -11,7 +12,7 @@ from types import ModuleType
 
 from livelaban.errors import LivelabanError
 
-EXTRA = {"onnx": "train", "matplotlib": "train", "tqdm": "train"}  # top-level module -> the extra that brings it
+EXTRA = {"onnx": "train", "matplotlib": "train", "tqdm": "train", "threadpoolctl": "train"}  # top-level module -> the extra that brings it
 
 
 def require(module: str) -> ModuleType:

@@ -67,6 +67,7 @@ from livelaban.train.session import session_points, transitions
 from livelaban.train.settings import FULL, QUICK, TrainSettings
 from livelaban.train.splice import spliced, spliced_points
 from livelaban.train.stylise import generate_styled
+from livelaban.train.threads import blas_threads, one_blas_thread
 
 Progress = Callable[[str, int, int], None]
 SESSION_SEEDS = 10_000  # training session i: SESSION_SEEDS + 100 * seed + i; check session i: 2 * SESSION_SEEDS + ...
@@ -376,6 +377,7 @@ def _lomo(s: TrainSettings, f: str, c: _Corpus, x_sel: np.ndarray, rep: FactorRe
     return out
 
 
+@one_blas_thread
 def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = None, settings: TrainSettings | None = None,
           limb: str = "arm", bases=(), splice_bases=()) -> TrainResult:
     """Train the Effort ensemble from the generated corpus of `limb` ("arm": the shipped effort.onnx; "leg":
@@ -441,6 +443,7 @@ def train(*, seed: int = 0, quick: bool = False, progress: Progress | None = Non
     report["timings_s"] = {k: round(t, 2) for k, t in clock.timings.items()}
     report["train_time_s"] = round(sum(clock.timings.values()), 2)
     report["model_bytes"] = len(model)
+    report["blas_threads"] = blas_threads()
     return TrainResult(model=model, factors=factor_models, feature_index=v.union, report=report)
 
 
