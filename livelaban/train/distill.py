@@ -200,6 +200,7 @@ def _candidates(points: np.ndarray, bounds: list[int], model, s: DistillSettings
     return x, cands.ratings[idx].astype(np.float64), starts, ends, n_close
 
 
+@one_blas_thread
 def distill_set(model, *, seed: int, settings: DistillSettings = FULL, sessions: SessionSource | None = None,
                 takes: TakeSource | None = None, progress: Progress | None = None) -> DistillSet:
     """The distillation set of `model` (an ensemble `EffortModel`): chosen candidates of `settings.n_sessions`
@@ -327,7 +328,6 @@ def _round(obj, digits: int = 4):
     return obj
 
 
-@one_blas_thread
 def distill(model, model_bytes: bytes, *, seed: int = 0, settings: DistillSettings = FULL,
             sessions: SessionSource | None = None, takes: TakeSource | None = None,
             methods: tuple[str, ...] = ("emote",), bases=(),

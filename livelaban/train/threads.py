@@ -5,8 +5,8 @@ partial sums in an order that depends on how many there are. The float64 fits of
 thousands of rows) amplify those last-bit differences into other selected inputs and other weights: three
 two-thread builds of `livelaban train --seed 0 --methods emote,warp,dynamics` gave three different files on
 this machine, while builds on one BLAS thread (pinned to a core, or not) were always the same (decisions 41,
-43, 44). `one_blas_thread` wraps the library entries of training and distillation (`train`, `distill`,
-`distill_on`) in threadpoolctl's limit for the time of the call, so the CLI, the bench scripts and the API
+43, 44). `one_blas_thread` wraps the library entries of training and distillation (`train`; `distill_set` and
+`distill_on`, the two steps of `distill`) in threadpoolctl's limit for the time of the call, so the CLI, the bench scripts and the API
 all build the same bytes; the limit is lifted when the call returns.
 """
 
